@@ -1,0 +1,4 @@
+//! The `trihands` command-line tool.
+fn main() -> anyhow::Result<()> {
+    Ok(())
+}

@@ -1,0 +1,1 @@
+//! trihands-dataset (being built).

@@ -1,0 +1,1 @@
+//! trihands-mano (being built).

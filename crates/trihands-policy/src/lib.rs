@@ -1,0 +1,1 @@
+//! trihands-policy (being built).

@@ -1,0 +1,1 @@
+//! trihands-robot (being built).

@@ -1,0 +1,1 @@
+//! trihands-triangulation (being built).
