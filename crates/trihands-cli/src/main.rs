@@ -1,4 +1,44 @@
-//! The `trihands` command-line tool.
+//! `trihands`: the command-line tool of the trihands toolkit.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+/// Turn everyday human videos into robot training data, and train and deploy cotrained robot policies.
+#[derive(Parser, Debug)]
+#[command(name = "trihands", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Inspect camera calibration files (gopro_calibs.csv, Aria calibration JSON / online_calibration.jsonl).
+    Calib(cmd::calib::CalibArgs),
+    /// Undistort images from a calibrated camera into an extent-matched pinhole.
+    Undistort(cmd::undistort::UndistortArgs),
+    /// Triangulate multi-view 2-D hand keypoints into 3-D joints.
+    Triangulate(cmd::triangulate::TriangulateArgs),
+    /// MANO hand model: fit to triangulated joints.
+    Mano(cmd::mano::ManoArgs),
+    /// Build, import, inspect and plot human and robot datasets.
+    Dataset(cmd::dataset::DatasetArgs),
+    /// Train and run the cotrained flow-matching policy.
+    Policy(cmd::policy::PolicyArgs),
+    /// AgileX Piper: kinematics, replay on the simulated or real arm, monitoring.
+    Robot(cmd::robot::RobotArgs),
+}
+
 fn main() -> anyhow::Result<()> {
-    Ok(())
+    let cli = Cli::parse();
+    match &cli.command {
+        Command::Calib(args) => cmd::calib::run(args),
+        Command::Undistort(args) => cmd::undistort::run(args),
+        Command::Triangulate(args) => cmd::triangulate::run(args),
+        Command::Mano(args) => cmd::mano::run(args),
+        Command::Dataset(args) => cmd::dataset::run(args),
+        Command::Policy(args) => cmd::policy::run(args),
+        Command::Robot(args) => cmd::robot::run(args),
+    }
 }
