@@ -1,4 +1,62 @@
-//! `cargo xtask`: project automation.
-fn main() -> anyhow::Result<()> {
-    anyhow::bail!("xtask: not written yet")
+//! `cargo xtask <task>`: project automation.
+//!
+//! * `ci` — what `.ci/run` runs: format check, layer check, clippy with `-D warnings`, every test, and a build
+//!   of the opt-in features that CI can compile but not run (SocketCAN).
+//! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
+//!   measurements (`fixtures/*/bench_reference.py`) where Python and their packages are available.
+//! * `fixtures --check` — regenerates the golden fixtures in a scratch copy where Python has the reference
+//!   libraries, and compares them numerically with the committed files.
+//! * `check-deps` — fails when a crate depends on a crate above its layer, or `dataset`/`robot` reach burn.
+
+mod bench;
+mod deps;
+mod fixtures;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = workspace_root();
+    match args.first().map(String::as_str) {
+        Some("ci") => ci(&root),
+        Some("bench") => bench::run(&root, &args[1..]),
+        Some("fixtures") => fixtures::run(&root, &args[1..]),
+        Some("check-deps") => deps::check(&root),
+        _ => {
+            eprintln!("usage: cargo xtask <ci | bench [--quick] [-p CRATE] | fixtures --check | check-deps>");
+            bail!("unknown or missing task")
+        }
+    }
+}
+
+/// The repository root (xtask lives one level below it).
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."))
+}
+
+/// Runs a command in `dir`, echoing it, and fails if it fails.
+pub(crate) fn run_step(dir: &Path, program: &str, args: &[&str]) -> Result<()> {
+    eprintln!("\n==> {program} {}", args.join(" "));
+    let status =
+        Command::new(program).args(args).current_dir(dir).status().with_context(|| format!("could not start {program}"))?;
+    if !status.success() {
+        bail!("`{program} {}` failed with {status}", args.join(" "));
+    }
+    Ok(())
+}
+
+fn ci(root: &Path) -> Result<()> {
+    let start = std::time::Instant::now();
+    run_step(root, "cargo", &["fmt", "--all", "--", "--check"])?;
+    deps::check(root)?;
+    run_step(root, "cargo", &["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
+    run_step(root, "cargo", &["test", "--workspace"])?;
+    if deps::package_has_feature(root, "trihands-robot", "socketcan")? {
+        run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "socketcan"])?;
+    }
+    eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
+    Ok(())
 }

@@ -46,6 +46,20 @@ pub enum GeometryError {
     /// Camera parameters that no model accepts.
     #[error("invalid camera parameters: {0}")]
     InvalidCamera(String),
+    /// A typed error found in one record of a file (a CSV row, a JSONL line, a camera entry of a JSON
+    /// document): names the file, the 1-based line and the record, and keeps the underlying error
+    /// (`UnknownModel`, `NonUnitQuaternion`, `InvalidCamera`, …) for matching.
+    #[error("{path}:{line}: {record}: {error}")]
+    InRecord {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line of the record (0 when it could not be located).
+        line: usize,
+        /// Which record, e.g. `cam_uid cam01` or `CameraCalibrations[2] (camera-rgb)`.
+        record: String,
+        /// What is wrong with it.
+        error: Box<GeometryError>,
+    },
     /// An unknown camera model name in a calibration file.
     #[error("unknown camera model {0:?}")]
     UnknownModel(String),

@@ -17,3 +17,9 @@ pub mod transform;
 
 pub use error::GeometryError;
 pub use transform::Pose;
+pub mod camera;
+
+pub use camera::{AnyCamera, BrownConrady, CameraModel, Fisheye624, ImageSize, KannalaBrandt, Pinhole};
+pub mod calib;
+pub mod extent;
+pub mod undistort;

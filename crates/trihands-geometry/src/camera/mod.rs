@@ -14,9 +14,9 @@ mod kannala_brandt;
 mod pinhole;
 mod polynomial;
 
-pub use aria::{rescale_fisheye624, rotate_fisheye624_cw90, rotate_pinhole_cw90, ARIA_RGB_1408_RESCALE};
+pub use aria::{ARIA_RGB_1408_RESCALE, rescale_fisheye624, rotate_fisheye624_cw90, rotate_pinhole_cw90};
 pub use brown_conrady::BrownConrady;
-pub use fisheye624::Fisheye624;
+pub use fisheye624::{FISHEYE624_JSON_NAME, Fisheye624};
 pub use kannala_brandt::KannalaBrandt;
 pub use pinhole::Pinhole;
 
@@ -45,7 +45,10 @@ impl ImageSize {
 
     /// Whether a pixel lies in `[-0.5, W-0.5] × [-0.5, H-0.5]`.
     pub fn contains(&self, pixel: &Vector2<f64>) -> bool {
-        pixel.x >= -0.5 && pixel.y >= -0.5 && pixel.x <= f64::from(self.width) - 0.5 && pixel.y <= f64::from(self.height) - 0.5
+        pixel.x >= -0.5
+            && pixel.y >= -0.5
+            && pixel.x <= f64::from(self.width) - 0.5
+            && pixel.y <= f64::from(self.height) - 0.5
     }
 }
 
@@ -150,6 +153,16 @@ impl From<Fisheye624> for AnyCamera {
     fn from(c: Fisheye624) -> Self {
         Self::Fisheye624(c)
     }
+}
+
+/// `x > 0`, false for NaN (validity checks must reject NaN).
+pub(crate) fn is_positive(x: f64) -> bool {
+    x > 0.0
+}
+
+/// `x <= limit`, false for NaN.
+pub(crate) fn at_most(x: f64, limit: f64) -> bool {
+    x <= limit
 }
 
 /// ∂(x/z, y/z)/∂(x, y, z).

@@ -1,0 +1,459 @@
+//! Undistortion: remap tables from any source camera into a target pinhole (optionally rotated, e.g. the
+//! Aria 90° turn), applied to RGB8 images with bilinear or nearest interpolation and a constant (zero)
+//! border.
+//!
+//! Two bilinear flavours exist on purpose:
+//! * [`Interpolation::OpenCvLinear`] reproduces `cv2.remap(..., INTER_LINEAR, BORDER_CONSTANT, 0)` bit for
+//!   bit: coordinates are rounded to 1/32 px, weights are the integers (32−aₓ)(32−a_y)… scaled to sum to
+//!   32768, and `out = (Σ w·I + 2¹⁴) >> 15`; taps outside the image read the border value.
+//! * [`Interpolation::Bilinear`] uses exact float weights and rounds to nearest.
+//!
+//! [`RemapTable::opencv_fisheye`] builds the map exactly as `cv2.fisheye.initUndistortRectifyMap(…, CV_32FC1)`
+//! (including its incremental accumulation and its acceptance of points behind the camera), so that
+//! `opencv_fisheye` + [`Interpolation::OpenCvLinear`] matches OpenCV's pipeline. [`RemapTable::build`] is
+//! the trihands map: it rejects invalid directions of any model instead.
+//!
+//! For speed, [`RemapTable::prepare`] turns a table into [`PreparedRemap`] once (integer offsets and
+//! weights per pixel); applying it is a gather of four taps per channel, parallel over rows.
+
+use image::RgbImage;
+use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
+use rayon::prelude::*;
+
+use crate::camera::{CameraModel, ImageSize, KannalaBrandt, Pinhole};
+use crate::error::{GeometryError, Result};
+
+/// How to sample the source image.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Interpolation {
+    /// OpenCV's fixed-point INTER_LINEAR (bit-exact with `cv2.remap`).
+    OpenCvLinear,
+    /// Float bilinear with exact weights, rounded to nearest.
+    Bilinear,
+    /// Nearest neighbour (round half to even, as `cv2.remap(INTER_NEAREST)`).
+    Nearest,
+}
+
+/// For every destination pixel, the source pixel to sample (`NaN` where the destination has no valid source).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RemapTable {
+    size: ImageSize,
+    map_x: Vec<f32>,
+    map_y: Vec<f32>,
+}
+
+impl RemapTable {
+    /// A table from explicit maps (row-major, `size.width × size.height` each).
+    pub fn from_maps(size: ImageSize, map_x: Vec<f32>, map_y: Vec<f32>) -> Result<Self> {
+        let n = size.width as usize * size.height as usize;
+        if map_x.len() != n || map_y.len() != n {
+            return Err(GeometryError::ImageSize(format!(
+                "maps of {} and {} entries for a {}×{} table",
+                map_x.len(),
+                map_y.len(),
+                size.width,
+                size.height
+            )));
+        }
+        Ok(Self { size, map_x, map_y })
+    }
+
+    /// The trihands map from `source` into `target`: destination pixel → ray of `target` → rotated by
+    /// `source_from_target` → `source.project` (NaN when that direction is invalid for the source).
+    pub fn build(source: &dyn CameraModel, target: &Pinhole, source_from_target: &Rotation3<f64>) -> Self {
+        let size = target.size;
+        let w = size.width as usize;
+        let mut map_x = vec![f32::NAN; w * size.height as usize];
+        let mut map_y = vec![f32::NAN; w * size.height as usize];
+        map_x.par_chunks_mut(w).zip(map_y.par_chunks_mut(w)).enumerate().for_each(|(row, (mx, my))| {
+            for (col, (x, y)) in mx.iter_mut().zip(my.iter_mut()).enumerate() {
+                let dst = Vector2::new(col as f64, row as f64);
+                let projected = target.unproject(&dst).and_then(|ray| source.project(&(source_from_target * ray)));
+                if let Some(px) = projected {
+                    *x = px.x as f32;
+                    *y = px.y as f32;
+                }
+            }
+        });
+        Self { size, map_x, map_y }
+    }
+
+    /// `cv2.fisheye.initUndistortRectifyMap(K, D, R, P, size, CV_32FC1)`, emulated: for each destination
+    /// pixel, (P·R)⁻¹·[j, i, 1] (accumulated along the row as OpenCV does), then the forward fisheye
+    /// model; w ≤ 0 gives an invalid entry.
+    pub fn opencv_fisheye(
+        k: &Matrix3<f64>,
+        distortion: [f64; 4],
+        r: &Matrix3<f64>,
+        p: &Matrix3<f64>,
+        size: ImageSize,
+    ) -> Result<Self> {
+        let ir = (p * r).try_inverse().ok_or_else(|| GeometryError::InvalidCamera("P·R is singular".to_owned()))?;
+        let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
+        let [k1, k2, k3, k4] = distortion;
+        let w = size.width as usize;
+        let mut map_x = vec![f32::NAN; w * size.height as usize];
+        let mut map_y = vec![f32::NAN; w * size.height as usize];
+        map_x.par_chunks_mut(w).zip(map_y.par_chunks_mut(w)).enumerate().for_each(|(i, (mx, my))| {
+            let fi = i as f64;
+            let mut hx = fi * ir[(0, 1)] + ir[(0, 2)];
+            let mut hy = fi * ir[(1, 1)] + ir[(1, 2)];
+            let mut hw = fi * ir[(2, 1)] + ir[(2, 2)];
+            for (ox, oy) in mx.iter_mut().zip(my.iter_mut()) {
+                if hw > 0.0 {
+                    let (x, y) = (hx / hw, hy / hw);
+                    let radius = (x * x + y * y).sqrt();
+                    let theta = radius.atan();
+                    let t2 = theta * theta;
+                    let t4 = t2 * t2;
+                    let t6 = t4 * t2;
+                    let t8 = t4 * t4;
+                    let theta_d = theta * (1.0 + k1 * t2 + k2 * t4 + k3 * t6 + k4 * t8);
+                    let scale = if radius == 0.0 { 1.0 } else { theta_d / radius };
+                    *ox = (fx * x * scale + cx) as f32;
+                    *oy = (fy * y * scale + cy) as f32;
+                }
+                hx += ir[(0, 0)];
+                hy += ir[(1, 0)];
+                hw += ir[(2, 0)];
+            }
+        });
+        Ok(Self { size, map_x, map_y })
+    }
+
+    /// Destination size.
+    pub fn size(&self) -> ImageSize {
+        self.size
+    }
+
+    /// The x map (source column per destination pixel).
+    pub fn map_x(&self) -> &[f32] {
+        &self.map_x
+    }
+
+    /// The y map (source row per destination pixel).
+    pub fn map_y(&self) -> &[f32] {
+        &self.map_y
+    }
+
+    /// Precomputes integer taps and weights for a source image of `source_size`.
+    pub fn prepare(&self, source_size: ImageSize, interpolation: Interpolation) -> PreparedRemap {
+        let (sw, sh) = (i64::from(source_size.width), i64::from(source_size.height));
+        let taps = self
+            .map_x
+            .par_iter()
+            .zip(self.map_y.par_iter())
+            .map(|(&x, &y)| Tap::new(x, y, sw, sh, interpolation))
+            .collect();
+        PreparedRemap { size: self.size, source_size, interpolation, taps }
+    }
+
+    /// Prepares and applies in one call (prefer [`prepare`](Self::prepare) once per camera for video).
+    pub fn apply(&self, source: &RgbImage, interpolation: Interpolation) -> Result<RgbImage> {
+        self.prepare(ImageSize::new(source.width(), source.height()), interpolation).apply(source)
+    }
+}
+
+/// One destination pixel's sampling recipe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Tap {
+    /// Top-left (or nearest) source column and row; `i32::MIN` when the pixel takes the border value.
+    x0: i32,
+    y0: i32,
+    /// Fractional weights: 1/32 steps for OpenCvLinear, 1/2¹⁶ steps (as u16 fractions) for Bilinear.
+    ax: u16,
+    ay: u16,
+    /// All four taps lie inside the source.
+    interior: bool,
+}
+
+const BORDER: i32 = i32::MIN;
+
+impl Tap {
+    fn new(x: f32, y: f32, sw: i64, sh: i64, interpolation: Interpolation) -> Self {
+        let outside = Self { x0: BORDER, y0: BORDER, ax: 0, ay: 0, interior: false };
+        if !x.is_finite() || !y.is_finite() {
+            return outside;
+        }
+        let (x0, y0, ax, ay) = match interpolation {
+            Interpolation::OpenCvLinear => {
+                // cvRound of the float product (exact: ×32), round half to even.
+                let ix = f64::from(x * 32.0).round_ties_even();
+                let iy = f64::from(y * 32.0).round_ties_even();
+                if ix.abs() > 1e9 || iy.abs() > 1e9 {
+                    return outside;
+                }
+                let (ix, iy) = (ix as i64, iy as i64);
+                (ix >> 5, iy >> 5, (ix & 31) as u16, (iy & 31) as u16)
+            }
+            Interpolation::Bilinear => {
+                let (fx, fy) = (f64::from(x).floor(), f64::from(y).floor());
+                if fx.abs() > 1e9 || fy.abs() > 1e9 {
+                    return outside;
+                }
+                let ax = ((f64::from(x) - fx) * 65536.0).round().min(65535.0) as u16;
+                let ay = ((f64::from(y) - fy) * 65536.0).round().min(65535.0) as u16;
+                (fx as i64, fy as i64, ax, ay)
+            }
+            Interpolation::Nearest => {
+                let (rx, ry) = (f64::from(x).round_ties_even(), f64::from(y).round_ties_even());
+                if rx < 0.0 || ry < 0.0 || rx >= sw as f64 || ry >= sh as f64 {
+                    return outside;
+                }
+                return Self { x0: rx as i32, y0: ry as i32, ax: 0, ay: 0, interior: true };
+            }
+        };
+        // Pixels entirely outside (no tap inside) take the border value.
+        if x0 < -1 || y0 < -1 || x0 >= sw || y0 >= sh {
+            return outside;
+        }
+        let interior = x0 >= 0 && y0 >= 0 && x0 + 1 < sw && y0 + 1 < sh;
+        Self { x0: x0 as i32, y0: y0 as i32, ax, ay, interior }
+    }
+}
+
+/// A remap table turned into integer taps for one source size and interpolation.
+#[derive(Clone, Debug)]
+pub struct PreparedRemap {
+    size: ImageSize,
+    source_size: ImageSize,
+    interpolation: Interpolation,
+    taps: Vec<Tap>,
+}
+
+impl PreparedRemap {
+    /// Destination size.
+    pub fn size(&self) -> ImageSize {
+        self.size
+    }
+
+    /// Applies the remap to an RGB8 image of the prepared source size.
+    pub fn apply(&self, source: &RgbImage) -> Result<RgbImage> {
+        let mut out = RgbImage::new(self.size.width, self.size.height);
+        self.apply_into(source, &mut out)?;
+        Ok(out)
+    }
+
+    /// Applies the remap into an existing destination buffer (avoids an allocation per frame).
+    pub fn apply_into(&self, source: &RgbImage, destination: &mut RgbImage) -> Result<()> {
+        if source.width() != self.source_size.width || source.height() != self.source_size.height {
+            return Err(GeometryError::ImageSize(format!(
+                "remap prepared for a {}×{} source, got {}×{}",
+                self.source_size.width,
+                self.source_size.height,
+                source.width(),
+                source.height()
+            )));
+        }
+        if destination.width() != self.size.width || destination.height() != self.size.height {
+            return Err(GeometryError::ImageSize(format!(
+                "remap writes {}×{}, destination is {}×{}",
+                self.size.width,
+                self.size.height,
+                destination.width(),
+                destination.height()
+            )));
+        }
+        let src: &[u8] = source.as_raw();
+        let sw = self.source_size.width as usize;
+        let (sw_i, sh_i) = (self.source_size.width as i32, self.source_size.height as i32);
+        let row_len = self.size.width as usize * 3;
+        let width = self.size.width as usize;
+        let interpolation = self.interpolation;
+        let dst: &mut [u8] = destination;
+        dst.par_chunks_mut(row_len).zip(self.taps.par_chunks(width)).for_each(|(out_row, taps)| {
+            for (out, tap) in out_row.chunks_exact_mut(3).zip(taps) {
+                if tap.x0 == BORDER {
+                    out.copy_from_slice(&[0, 0, 0]);
+                    continue;
+                }
+                match interpolation {
+                    Interpolation::Nearest => {
+                        let o = (tap.y0 as usize * sw + tap.x0 as usize) * 3;
+                        out.copy_from_slice(&src[o..o + 3]);
+                    }
+                    Interpolation::OpenCvLinear => {
+                        let (ax, ay) = (u32::from(tap.ax), u32::from(tap.ay));
+                        let w = [(32 - ax) * (32 - ay) * 32, ax * (32 - ay) * 32, (32 - ax) * ay * 32, ax * ay * 32];
+                        let px = gather(src, sw, sw_i, sh_i, tap);
+                        for c in 0..3 {
+                            let acc = w[0] * u32::from(px[0][c])
+                                + w[1] * u32::from(px[1][c])
+                                + w[2] * u32::from(px[2][c])
+                                + w[3] * u32::from(px[3][c]);
+                            out[c] = ((acc + (1 << 14)) >> 15) as u8;
+                        }
+                    }
+                    Interpolation::Bilinear => {
+                        let (ax, ay) = (u64::from(tap.ax), u64::from(tap.ay));
+                        let s = 65536u64;
+                        let w = [(s - ax) * (s - ay), ax * (s - ay), (s - ax) * ay, ax * ay];
+                        let px = gather(src, sw, sw_i, sh_i, tap);
+                        for c in 0..3 {
+                            let acc = w[0] * u64::from(px[0][c])
+                                + w[1] * u64::from(px[1][c])
+                                + w[2] * u64::from(px[2][c])
+                                + w[3] * u64::from(px[3][c]);
+                            out[c] = ((acc + (1 << 31)) >> 32).min(255) as u8;
+                        }
+                    }
+                }
+            }
+        });
+        Ok(())
+    }
+}
+
+/// The four taps (top-left, top-right, bottom-left, bottom-right) of a bilinear sample; taps outside the
+/// source read 0.
+#[inline]
+fn gather(src: &[u8], sw: usize, sw_i: i32, sh_i: i32, tap: &Tap) -> [[u8; 3]; 4] {
+    let read = |x: i32, y: i32| -> [u8; 3] {
+        if x < 0 || y < 0 || x >= sw_i || y >= sh_i {
+            return [0; 3];
+        }
+        let o = (y as usize * sw + x as usize) * 3;
+        [src[o], src[o + 1], src[o + 2]]
+    };
+    if tap.interior {
+        let o = (tap.y0 as usize * sw + tap.x0 as usize) * 3;
+        let o2 = o + sw * 3;
+        [
+            [src[o], src[o + 1], src[o + 2]],
+            [src[o + 3], src[o + 4], src[o + 5]],
+            [src[o2], src[o2 + 1], src[o2 + 2]],
+            [src[o2 + 3], src[o2 + 4], src[o2 + 5]],
+        ]
+    } else {
+        [read(tap.x0, tap.y0), read(tap.x0 + 1, tap.y0), read(tap.x0, tap.y0 + 1), read(tap.x0 + 1, tap.y0 + 1)]
+    }
+}
+
+/// `cv2.fisheye.estimateNewCameraMatrixForUndistortRectify(K, D, size, R=I, balance, new_size, fov_scale)`:
+/// the pinhole that keeps a `balance` ∈ [0, 1] between the tightest (1: no black border) and widest (0)
+/// focal length fitting the undistorted edge midpoints.
+pub fn estimate_new_camera_matrix(
+    camera: &KannalaBrandt,
+    balance: f64,
+    new_size: Option<ImageSize>,
+    fov_scale: f64,
+) -> Result<Pinhole> {
+    let size = camera.image_size();
+    let (w, h) = (size.width, size.height);
+    let balance = balance.clamp(0.0, 1.0);
+    // OpenCV uses integer halves for the edge midpoints.
+    let mids = [(w / 2, 0), (w, h / 2), (w / 2, h), (0, h / 2)];
+    let mut points = Vec::with_capacity(4);
+    for (u, v) in mids {
+        let ray = camera.unproject(&Vector2::new(f64::from(u), f64::from(v))).ok_or_else(|| {
+            GeometryError::InvalidCamera(format!(
+                "edge midpoint ({u}, {v}) lies outside the model's valid field of view"
+            ))
+        })?;
+        points.push(Vector2::new(ray.x, ray.y));
+    }
+    let (fx, fy) = camera.focal();
+    let aspect = fx / fy;
+    let mut centre = points.iter().sum::<Vector2<f64>>() / 4.0;
+    // OpenCV's own code scales the x of the centre and the y of the points by the aspect ratio.
+    centre.x *= aspect;
+    for p in &mut points {
+        p.y *= aspect;
+    }
+    let (mut minx, mut maxx, mut miny, mut maxy) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for p in &points {
+        minx = minx.min(p.x);
+        maxx = maxx.max(p.x);
+        miny = miny.min(p.y);
+        maxy = maxy.max(p.y);
+    }
+    let (wf, hf) = (f64::from(w), f64::from(h));
+    let f1 = wf * 0.5 / (centre.x - minx);
+    let f2 = wf * 0.5 / (maxx - centre.x);
+    let f3 = hf * 0.5 * aspect / (centre.y - miny);
+    let f4 = hf * 0.5 * aspect / (maxy - centre.y);
+    let fmin = f1.min(f2.min(f3.min(f4)));
+    let fmax = f1.max(f2.max(f3.max(f4)));
+    let mut f = balance * fmin + (1.0 - balance) * fmax;
+    if fov_scale > 0.0 {
+        f /= fov_scale;
+    }
+    let mut new_f = [f, f];
+    let mut new_c = [-centre.x * f + wf * 0.5, -centre.y * f + hf * aspect * 0.5];
+    new_f[1] /= aspect;
+    new_c[1] /= aspect;
+    let out_size = new_size.unwrap_or(size);
+    let rx = f64::from(out_size.width) / wf;
+    let ry = f64::from(out_size.height) / hf;
+    Pinhole::new(new_f[0] * rx, new_f[1] * ry, new_c[0] * rx, new_c[1] * ry, out_size)
+}
+
+/// The rotation that turns a target camera: `source_from_target` for [`RemapTable::build`] when the
+/// target is the upright view of a sideways-mounted source (the Aria RGB turn).
+pub fn upright_rotation() -> Rotation3<f64> {
+    Rotation3::from_axis_angle(&Vector3::z_axis(), -std::f64::consts::FRAC_PI_2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Rgb;
+
+    fn checker(w: u32, h: u32) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| {
+            Rgb([(x * 7 % 256) as u8, (y * 13 % 256) as u8, (((x / 8 + y / 8) % 2) * 255) as u8])
+        })
+    }
+
+    #[test]
+    fn identity_map_reproduces_the_image() {
+        let src = checker(40, 30);
+        let size = ImageSize::new(40, 30);
+        let (mx, my): (Vec<f32>, Vec<f32>) = (0..30).flat_map(|y| (0..40).map(move |x| (x as f32, y as f32))).unzip();
+        let table = RemapTable::from_maps(size, mx, my).unwrap();
+        for interp in [Interpolation::OpenCvLinear, Interpolation::Bilinear, Interpolation::Nearest] {
+            assert_eq!(table.apply(&src, interp).unwrap(), src, "{interp:?}");
+        }
+    }
+
+    #[test]
+    fn half_pixel_shift_averages_and_border_blends_to_zero() {
+        let src = RgbImage::from_pixel(4, 1, Rgb([100, 200, 50]));
+        let size = ImageSize::new(2, 1);
+        let table = RemapTable::from_maps(size, vec![0.5, 3.5], vec![0.0, 0.0]).unwrap();
+        let out = table.apply(&src, Interpolation::OpenCvLinear).unwrap();
+        assert_eq!(out.get_pixel(0, 0), &Rgb([100, 200, 50]));
+        // At x = 3.5 the right tap is outside: half the value.
+        assert_eq!(out.get_pixel(1, 0), &Rgb([50, 100, 25]));
+    }
+
+    #[test]
+    fn invalid_entries_and_size_mismatch() {
+        let size = ImageSize::new(2, 1);
+        let table = RemapTable::from_maps(size, vec![f32::NAN, 1e20], vec![0.0, 0.0]).unwrap();
+        let src = checker(4, 4);
+        assert_eq!(table.apply(&src, Interpolation::Bilinear).unwrap().as_raw(), &vec![0; 6]);
+        assert!(RemapTable::from_maps(size, vec![0.0], vec![0.0]).is_err());
+        let prepared = table.prepare(ImageSize::new(5, 5), Interpolation::Nearest);
+        assert!(prepared.apply(&src).is_err());
+    }
+
+    #[test]
+    fn trihands_and_opencv_maps_agree_inside_the_field_of_view() {
+        let kb =
+            KannalaBrandt::new(300.0, 301.0, 319.5, 239.5, [0.02, -0.01, 0.003, -0.0005], ImageSize::new(640, 480))
+                .unwrap();
+        let target = Pinhole::centered(200.0, 200.0, ImageSize::new(320, 240)).unwrap();
+        let ours = RemapTable::build(&kb, &target, &Rotation3::identity());
+        let ocv = RemapTable::opencv_fisheye(
+            &Matrix3::new(300.0, 0.0, 319.5, 0.0, 301.0, 239.5, 0.0, 0.0, 1.0),
+            kb.distortion(),
+            &Matrix3::identity(),
+            &target.k_matrix(),
+            target.size,
+        )
+        .unwrap();
+        let max = ours.map_x().iter().zip(ocv.map_x()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(max < 1e-3, "{max}");
+    }
+}
