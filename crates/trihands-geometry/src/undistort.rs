@@ -355,8 +355,8 @@ pub fn estimate_new_camera_matrix(
     let (fx, fy) = camera.focal();
     let aspect = fx / fy;
     let mut centre = points.iter().sum::<Vector2<f64>>() / 4.0;
-    // OpenCV's own code scales the x of the centre and the y of the points by the aspect ratio.
-    centre.x *= aspect;
+    // Work with square pixels: scale every y (centre and points) by fx/fy.
+    centre.y *= aspect;
     for p in &mut points {
         p.y *= aspect;
     }

@@ -2,7 +2,8 @@
 //! Aria `KannalaBrandtK3`): θ_d = θ(1 + k₁θ² + k₂θ⁴ + k₃θ⁶ + k₄θ⁸), pixel = f·(θ_d/r)·(x/z, y/z) + c.
 //!
 //! Unlike OpenCV, a point behind the camera is rejected (OpenCV mirrors it), and so is any direction past
-//! the first fold of θ_d(θ) or past 90°; the inverse never applies OpenCV's clamp to π/2 (cameras.md §2.2).
+//! the first fold of θ_d(θ), past θ_d = π/2 or past 90°; the inverse never applies OpenCV's clamp to π/2
+//! (cameras.md §2.2): pixels with θ_d > π/2 are invalid.
 
 use nalgebra::{Matrix2x3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -67,7 +68,12 @@ impl KannalaBrandt {
                 "Kannala–Brandt needs finite values and f > 0, got {all:?}"
             )));
         }
-        let max_theta = first_fold(&k, MAX_ANGLE_BELOW_90);
+        // Valid up to the first fold and up to θ_d = π/2: OpenCV clamps θ_d there and its inverse stops being
+        // one (cameras.md §2.2), so neither side of that boundary is trusted.
+        let fold = first_fold(&k, MAX_ANGLE_BELOW_90);
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let max_theta =
+            if radial(&k, fold) > half_pi { invert_radial(&k, half_pi, fold).unwrap_or(fold) } else { fold };
         Ok(Self { fx, fy, cx, cy, k, size, max_theta })
     }
 
