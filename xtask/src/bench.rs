@@ -15,10 +15,10 @@ pub(crate) fn run(root: &Path, args: &[String]) -> Result<()> {
     let mut packages = Vec::new();
     let mut it = args.iter();
     while let Some(a) = it.next() {
-        if a == "-p" {
-            if let Some(p) = it.next() {
-                packages.push(p.clone());
-            }
+        if a == "-p"
+            && let Some(p) = it.next()
+        {
+            packages.push(p.clone());
         }
     }
     if packages.is_empty() {
@@ -37,7 +37,10 @@ pub(crate) fn run(root: &Path, args: &[String]) -> Result<()> {
     let mut rows = Vec::new();
     collect_criterion(&root.join("target").join("criterion"), &mut rows);
     rows.sort();
-    println!("\n## Criterion figures (this machine: {} cores)\n", std::thread::available_parallelism().map_or(0, |n| n.get()));
+    println!(
+        "\n## Criterion figures (this machine: {} cores)\n",
+        std::thread::available_parallelism().map_or(0, |n| n.get())
+    );
     println!("| benchmark | mean time | throughput |");
     println!("|---|---|---|");
     for (id, time, rate) in &rows {
@@ -58,19 +61,25 @@ pub(crate) fn run(root: &Path, args: &[String]) -> Result<()> {
         println!("(no fixtures/*/bench_reference.py)");
     }
     for script in scripts {
-        let area = script.parent().and_then(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let area =
+            script.parent().and_then(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         match Command::new(&python).arg(&script).current_dir(root).output() {
             Err(e) => println!("- {area}: skipped ({python} not runnable: {e})"),
             Ok(out) => {
                 for line in String::from_utf8_lossy(&out.stdout).lines() {
                     match serde_json::from_str::<Value>(line) {
                         Ok(v) if v.get("skipped").is_some() => println!("- {area}: skipped ({})", v["skipped"]),
-                        Ok(v) => println!("- {area}: {} = {} {}", v["name"], v["value"], v["unit"].as_str().unwrap_or("")),
+                        Ok(v) => {
+                            println!("- {area}: {} = {} {}", v["name"], v["value"], v["unit"].as_str().unwrap_or(""))
+                        }
                         Err(_) => {}
                     }
                 }
                 if !out.status.success() {
-                    println!("- {area}: script failed: {}", String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or(""));
+                    println!(
+                        "- {area}: script failed: {}",
+                        String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or("")
+                    );
                 }
             }
         }

@@ -5,7 +5,7 @@ use std::collections::{BTreeSet, HashMap};
 use std::path::Path;
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 /// Project crates in layer order; a crate may depend only on crates before it.
@@ -22,8 +22,11 @@ pub(crate) const LAYERS: [&str; 6] = [
 const BURN_FREE: [&str; 2] = ["trihands-dataset", "trihands-robot"];
 
 fn metadata(root: &Path) -> Result<Value> {
-    let out =
-        Command::new("cargo").args(["metadata", "--format-version", "1"]).current_dir(root).output().context("cargo metadata")?;
+    let out = Command::new("cargo")
+        .args(["metadata", "--format-version", "1"])
+        .current_dir(root)
+        .output()
+        .context("cargo metadata")?;
     if !out.status.success() {
         bail!("cargo metadata failed: {}", String::from_utf8_lossy(&out.stderr));
     }
@@ -51,10 +54,10 @@ pub(crate) fn check(root: &Path) -> Result<()> {
         let Some(&own) = rank.get(name) else { continue };
         for dep in package["dependencies"].as_array().into_iter().flatten() {
             let Some(dep_name) = dep["name"].as_str() else { continue };
-            if let Some(&other) = rank.get(dep_name) {
-                if other >= own {
-                    problems.push(format!("{name} (layer {own}) depends on {dep_name} (layer {other})"));
-                }
+            if let Some(&other) = rank.get(dep_name)
+                && other >= own
+            {
+                problems.push(format!("{name} (layer {own}) depends on {dep_name} (layer {other})"));
             }
         }
     }
@@ -88,11 +91,11 @@ pub(crate) fn check(root: &Path) -> Result<()> {
             if !seen.insert(id) {
                 continue;
             }
-            if let Some(name) = names.get(id) {
-                if name.starts_with("burn") {
-                    problems.push(format!("{crate_name} reaches {name} (dataset and robot must never depend on burn)"));
-                    break;
-                }
+            if let Some(name) = names.get(id)
+                && name.starts_with("burn")
+            {
+                problems.push(format!("{crate_name} reaches {name} (dataset and robot must never depend on burn)"));
+                break;
             }
             stack.extend(edges.get(id).into_iter().flatten());
         }

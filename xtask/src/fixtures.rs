@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 pub(crate) fn run(root: &Path, args: &[String]) -> Result<()> {
@@ -115,10 +115,10 @@ fn same_content(rel: &Path, a: &[u8], b: &[u8]) -> bool {
     if a == b {
         return true;
     }
-    if rel.extension().is_some_and(|e| e == "json") {
-        if let (Ok(x), Ok(y)) = (serde_json::from_slice::<Value>(a), serde_json::from_slice::<Value>(b)) {
-            return json_close(&x, &y);
-        }
+    if rel.extension().is_some_and(|e| e == "json")
+        && let (Ok(x), Ok(y)) = (serde_json::from_slice::<Value>(a), serde_json::from_slice::<Value>(b))
+    {
+        return json_close(&x, &y);
     }
     false
 }

@@ -15,7 +15,7 @@ mod fixtures;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result, bail};
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -40,8 +40,11 @@ fn workspace_root() -> PathBuf {
 /// Runs a command in `dir`, echoing it, and fails if it fails.
 pub(crate) fn run_step(dir: &Path, program: &str, args: &[&str]) -> Result<()> {
     eprintln!("\n==> {program} {}", args.join(" "));
-    let status =
-        Command::new(program).args(args).current_dir(dir).status().with_context(|| format!("could not start {program}"))?;
+    let status = Command::new(program)
+        .args(args)
+        .current_dir(dir)
+        .status()
+        .with_context(|| format!("could not start {program}"))?;
     if !status.success() {
         bail!("`{program} {}` failed with {status}", args.join(" "));
     }
