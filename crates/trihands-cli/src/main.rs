@@ -14,6 +14,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the pipeline end to end on bundled synthetic data and write a report.
+    Demo(cmd::demo::DemoArgs),
     /// Inspect camera calibration files (gopro_calibs.csv, Aria calibration JSON / online_calibration.jsonl).
     Calib(cmd::calib::CalibArgs),
     /// Undistort images from a calibrated camera into an extent-matched pinhole.
@@ -33,6 +35,7 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match &cli.command {
+        Command::Demo(args) => cmd::demo::run(args),
         Command::Calib(args) => cmd::calib::run(args),
         Command::Undistort(args) => cmd::undistort::run(args),
         Command::Triangulate(args) => cmd::triangulate::run(args),
