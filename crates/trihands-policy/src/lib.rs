@@ -1,1 +1,73 @@
-//! trihands-policy (being built).
+//! # trihands-policy
+//!
+//! The cotrained conditional flow-matching policy of TriHands ("What Matters When Cotraining
+//! Robot Manipulation Policies on Everyday Human Videos?"), written with burn 0.22.
+//!
+//! ## Architecture ([`model::PolicyModel`])
+//! * **Vision**: a SigLIP ViT ([`siglip::SiglipVision`], HF names, no pooling head; So400m/14-224
+//!   has 412,442,352 parameters). The ego camera gives `(S/p)²` tokens (paper 16×16); the robot
+//!   wrist camera is fed at `wrist_image_size` (paper 112 → 8×8 tokens) with bicubically
+//!   interpolated position embeddings. A projector (Linear with bias) maps to the vision expert.
+//! * **Backbone** ([`backbone::Backbone`]): `depth` layers of one joint attention over
+//!   `[vision; proprio; actions]` tokens with per-modality experts (own RMSNorms, Q/KV/O and
+//!   GeGLU FFN of their own widths), MQA (paper 8 query heads × 256, 1 KV head), split-half RoPE.
+//! * **Mask** (pi0 family, chosen here): three blocks — vision tokens attend bidirectionally to
+//!   each other only; the proprio token attends to vision and itself; action tokens attend to
+//!   everything (bidirectionally within the chunk). Missing wrist cameras (human data) are
+//!   masked out as keys; a batch without any wrist image simply omits those tokens, which is
+//!   exactly equivalent. RoPE positions are `0..T` in token order (no gaps for masked tokens).
+//! * **Heads**: embodiment-specific 3-layer LeakyReLU MLPs (hidden 1024 in the paper): action
+//!   encoder, action decoder, proprio encoder per embodiment. The noisy action token is combined
+//!   with a sin/cos time embedding by pi0's action-time MLP (`concat → Linear(2W→W) → swish →
+//!   Linear(W→W)`).
+//! * **Variants** ([`config::Variant`]): `Separate` (paper), `SharedHeads` (pi0: one head set,
+//!   zero-padded inputs), `ClsToken` (one attention-pooled vision token), `EgoBridge` (OT +
+//!   soft-DTW latent alignment, [`egobridge`]).
+//!
+//! ## Flow matching ([`flow`]; openpi / lerobot convention)
+//! `t = 1` is noise, `t = 0` is data: `x_t = t·ε + (1 − t)·a`, target `u = ε − a`,
+//! `t = 0.999·Beta(1.5, 1) + 0.001`, MSE over action dims and valid steps. Sampling integrates
+//! Euler from `t = 1` with `dt = −1/N` (N = 10) from caller-supplied noise.
+//!
+//! ## Training ([`train`])
+//! Algorithm 2: independent, equal-size human and robot minibatches per step, losses summed;
+//! robot-only is `cotrain = false`. Adam (β = 0.9, 0.95, ε = 1e-8), LR 3e-5 for the vision tower
+//! and 3e-4 for the rest (two parameter groups, split by module), global-norm clipping to 1.0
+//! (computed over all gradients, like PyTorch's `clip_grad_norm_`; burn's own clipping is per
+//! tensor), linear warmup then cosine decay to 10 %. Checkpoints: one folder with
+//! `config.json`, `stats.json`, `train_state.json`, `model.bpk`, `optim.bpk`, written to a
+//! temporary sibling and renamed; resuming continues bit-exactly on CPU because step `s` draws
+//! all its randomness from stream `s` of the seed.
+//!
+//! ## Data ([`batch`])
+//! Host-side `Vec<f32>` types (no burn types) documented in [`batch`]; the dataset crate fills
+//! them and never depends on burn. Actions and proprio are normalised per embodiment with
+//! [`batch::NormStats`] (mean/std, std floored at 1e-3) and denormalised by [`policy::Policy::act`].
+//!
+//! ## Backends ([`device::parse_device`])
+//! `flex` (default, pure-Rust CPU), `ndarray` (feature `ndarray`, deprecated in burn), `wgpu`
+//! (feature `wgpu`), `cuda` (feature `cuda`; cannot be built without internet access because a
+//! build script downloads LLVM).
+
+pub mod backbone;
+pub mod batch;
+pub mod config;
+pub mod device;
+pub mod egobridge;
+pub mod error;
+pub mod flow;
+pub mod import;
+pub mod layers;
+pub mod model;
+pub mod policy;
+pub mod siglip;
+pub mod synthetic;
+pub mod train;
+
+pub use batch::{ImageBatch, NormStats, Observation, PolicyStats, TrainBatch};
+/// burn, re-exported for callers that need its types (`Device`, tensors).
+pub use burn;
+pub use config::{Embodiment, PolicyConfig, Variant};
+pub use error::{PolicyError, Result};
+pub use policy::{ActionChunk, Policy};
+pub use train::{DataSource, TrainConfig, Trainer};

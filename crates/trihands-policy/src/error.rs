@@ -1,0 +1,56 @@
+//! The crate's error type.
+
+use std::path::PathBuf;
+
+/// Errors of `trihands-policy`. Library code returns these instead of panicking on bad input.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// A configuration is inconsistent (e.g. a hidden size not divisible by the head count).
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// A batch or observation does not have the shape the configuration expects.
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    /// Reading or writing a file failed.
+    #[error("I/O error on {path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A JSON file could not be parsed or written.
+    #[error("JSON error in {path}: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error (carries line and column).
+        source: serde_json::Error,
+    },
+    /// Weights could not be saved or loaded.
+    #[error("weights error in {path}: {message}")]
+    Weights {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// A device name that this build does not know (or whose backend feature is off).
+    #[error(
+        "unknown or unavailable device `{0}` (known: flex, ndarray [feature ndarray], wgpu [feature wgpu], cuda[:N] [feature cuda])"
+    )]
+    Device(String),
+    /// A numerical problem (non-finite loss, empty batch …).
+    #[error("numerical error: {0}")]
+    Numerical(String),
+}
+
+/// Result alias of this crate.
+pub type Result<T> = std::result::Result<T, PolicyError>;
+
+impl PolicyError {
+    /// Wraps an I/O error with the path it concerns.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io { path: path.into(), source }
+    }
+}

@@ -1,0 +1,421 @@
+//! Cotraining (the paper's Algorithm 2) with Adam, two learning rates, global-norm clipping,
+//! warmup + cosine schedule, validation and atomic, bit-exact resumable checkpoints.
+//!
+//! Each step draws a robot minibatch and (when cotraining) an independent human minibatch of
+//! the same size from a [`DataSource`], runs each through the model with its own heads, and
+//! sums the flow-matching losses (`L = L_robot + human_weight·L_human`, `human_weight = 1`);
+//! EgoBridge adds `ot_weight·S_ε`. Robot-only training is `cotrain = false`.
+//!
+//! All randomness of step `s` (batch sampling, noise, flow times) comes from
+//! `ChaCha8Rng::seed_from_u64(seed)` on stream `s`, so a resumed run draws exactly what the
+//! uninterrupted run would have drawn.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::batch::{PolicyStats, TrainBatch};
+use crate::config::{Embodiment, PolicyConfig, Variant};
+use crate::egobridge;
+use crate::error::{PolicyError, Result};
+use crate::flow;
+use crate::model::PolicyModel;
+
+/// Optimisation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Total optimisation steps (the cosine reaches its floor here).
+    pub steps: usize,
+    /// Minibatch size per embodiment.
+    pub batch_size: usize,
+    /// Peak learning rate of the vision tower.
+    pub lr_vision: f64,
+    /// Peak learning rate of everything else.
+    pub lr_rest: f64,
+    /// Linear warmup steps.
+    pub warmup_steps: usize,
+    /// Final LR as a fraction of the peak.
+    pub min_lr_ratio: f64,
+    /// Global gradient-norm clip (≤ 0 disables).
+    pub clip_norm: f64,
+    /// Adam β₁.
+    pub beta1: f32,
+    /// Adam β₂.
+    pub beta2: f32,
+    /// Adam ε.
+    pub epsilon: f32,
+    /// Master seed (weights and every step's randomness).
+    pub seed: u64,
+    /// Cotrain on human data (false: robot-only arm).
+    pub cotrain: bool,
+    /// Weight of the human loss.
+    pub human_weight: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 1000,
+            batch_size: 16,
+            lr_vision: 3e-5,
+            lr_rest: 3e-4,
+            warmup_steps: 100,
+            min_lr_ratio: 0.1,
+            clip_norm: 1.0,
+            beta1: 0.9,
+            beta2: 0.95,
+            epsilon: 1e-8,
+            seed: 0,
+            cotrain: true,
+            human_weight: 1.0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Warmup + cosine factor in `[min_lr_ratio, 1]` for step `s` (0-based).
+    pub fn lr_factor(&self, s: usize) -> f64 {
+        if s < self.warmup_steps {
+            return (s + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = self.steps.saturating_sub(self.warmup_steps).max(1);
+        let p = ((s - self.warmup_steps) as f64 / span as f64).min(1.0);
+        self.min_lr_ratio + (1.0 - self.min_lr_ratio) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+    }
+}
+
+/// Where a trainer gets its minibatches (implemented by the synthetic task and, later, by the
+/// dataset glue).
+pub trait DataSource {
+    /// Draws a minibatch of `batch` samples of `embodiment` using `rng` only.
+    fn sample(&mut self, embodiment: Embodiment, batch: usize, rng: &mut ChaCha8Rng) -> Result<TrainBatch>;
+}
+
+/// One logged step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepLog {
+    /// Step index (0-based).
+    pub step: usize,
+    /// Robot flow loss.
+    pub robot: f64,
+    /// Human flow loss (cotraining only).
+    pub human: Option<f64>,
+    /// EgoBridge OT loss.
+    pub ot: Option<f64>,
+    /// Total loss.
+    pub total: f64,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// LR of the non-vision parameters.
+    pub lr: f64,
+}
+
+/// The training state.
+pub struct Trainer {
+    /// The model (on an autodiff device).
+    pub model: PolicyModel,
+    optim: ModuleOptimizer,
+    /// Steps done.
+    pub step: usize,
+    /// Policy configuration.
+    pub config: PolicyConfig,
+    /// Optimisation settings.
+    pub train: TrainConfig,
+    /// Normalisation statistics.
+    pub stats: PolicyStats,
+    /// Per-step log.
+    pub history: Vec<StepLog>,
+    device: Device,
+}
+
+/// RNG of step `s`.
+pub fn step_rng(seed: u64, s: usize) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(s as u64);
+    r
+}
+
+struct SqNorm<'a> {
+    grads: &'a GradientsParams,
+    total: Option<Tensor<1>>,
+}
+
+impl ModuleVisitor for SqNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s = g.square().sum();
+            self.total = Some(match self.total.take() {
+                Some(t) => t + s,
+                None => s,
+            });
+        }
+    }
+}
+
+struct Scale<'a> {
+    grads: &'a mut GradientsParams,
+    factor: f64,
+}
+
+impl ModuleVisitor for Scale<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register(param.id, g.mul_scalar(self.factor));
+        }
+    }
+}
+
+fn optimizer(t: &TrainConfig) -> ModuleOptimizer {
+    AdamConfig::new().with_beta_1(t.beta1).with_beta_2(t.beta2).with_epsilon(t.epsilon).init()
+}
+
+fn scalar(x: &Tensor<1>) -> Result<f64> {
+    let v: f32 = x.clone().into_scalar::<f32>();
+    if v.is_finite() { Ok(f64::from(v)) } else { Err(PolicyError::Numerical(format!("non-finite loss {v}"))) }
+}
+
+/// Flow loss of one batch with the given RNG; returns `(loss, latents [B, H·W_a])`.
+pub fn flow_loss(
+    model: &PolicyModel,
+    batch: &TrainBatch,
+    stats: &PolicyStats,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<(Tensor<1>, Tensor<2>)> {
+    let c = &model.config;
+    let obs = batch.obs.to_tensors(c, stats, device)?;
+    let (actions, pad) = batch.action_tensors(c, stats, device)?;
+    let [b, h, d] = actions.dims();
+    let t = flow::sample_times(rng, b, &c.flow)?;
+    let noise = Tensor::<1>::from_floats(flow::gaussian(rng, b * h * d).as_slice(), device).reshape([b, h, d]);
+    let x_t = flow::interpolate(noise.clone(), actions.clone(), &t);
+    let u = flow::velocity_target(noise, actions);
+    let prefix = model.encode_vision(&obs)?;
+    let (v, latent) = model.velocity(&prefix, obs.proprio, x_t, &t, obs.embodiment)?;
+    let [_, _, w] = latent.dims();
+    Ok((flow::masked_mse(v, u, pad), latent.reshape([b, h * w])))
+}
+
+impl Trainer {
+    /// A fresh trainer: seeds the device, allocates the model on `device.autodiff()`.
+    pub fn new(config: PolicyConfig, train: TrainConfig, stats: PolicyStats, device: &Device) -> Result<Self> {
+        let device = device.clone().autodiff();
+        let model = PolicyModel::new_seeded(&config, train.seed, &device)?;
+        Ok(Self { model, optim: optimizer(&train), step: 0, config, train, stats, history: Vec::new(), device })
+    }
+
+    /// The training device (autodiff).
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// One optimisation step.
+    pub fn step(&mut self, source: &mut dyn DataSource) -> Result<StepLog> {
+        let s = self.step;
+        let mut rng = step_rng(self.train.seed, s);
+        let bs = self.train.batch_size;
+        let robot = source.sample(Embodiment::Robot, bs, &mut rng)?;
+        let human = if self.train.cotrain { Some(source.sample(Embodiment::Human, bs, &mut rng)?) } else { None };
+        let (loss_r, lat_r) = flow_loss(&self.model, &robot, &self.stats, &mut rng, &self.device)?;
+        let mut total = loss_r.clone();
+        let mut log_h = None;
+        let mut log_ot = None;
+        if let Some(hb) = &human {
+            let (loss_h, lat_h) = flow_loss(&self.model, hb, &self.stats, &mut rng, &self.device)?;
+            log_h = Some(scalar(&loss_h)?);
+            total = total + loss_h.mul_scalar(self.train.human_weight);
+            if let Variant::EgoBridge(eb) = &self.config.variant {
+                let (w, _, _) = egobridge::dtw_weights(
+                    &hb.actions,
+                    self.config.human.action_dim,
+                    &robot.actions,
+                    self.config.robot.action_dim,
+                    self.config.horizon,
+                    eb,
+                )?;
+                let ot = egobridge::ot_loss(lat_h, lat_r, &w, eb)?;
+                log_ot = Some(scalar(&ot)?);
+                total = total + ot.mul_scalar(eb.ot_weight);
+            }
+        }
+        let total_v = scalar(&total)?;
+        let mut grads = total.backward();
+        let mut g_vis = GradientsParams::from_module(&mut grads, &self.model.vision_tower);
+        let mut g_rest = GradientsParams::from_grads(grads, &self.model);
+        let mut sq = SqNorm { grads: &g_vis, total: None };
+        self.model.vision_tower.visit(&mut sq);
+        let n_vis = sq.total;
+        let mut sq = SqNorm { grads: &g_rest, total: None };
+        self.model.visit(&mut sq);
+        let norm2 = match (n_vis, sq.total) {
+            (Some(a), Some(b)) => scalar(&(a + b))?,
+            (Some(a), None) | (None, Some(a)) => scalar(&a)?,
+            (None, None) => 0.0,
+        };
+        let norm = norm2.sqrt();
+        if self.train.clip_norm > 0.0 && norm > self.train.clip_norm {
+            let factor = self.train.clip_norm / (norm + 1e-6);
+            self.model.vision_tower.visit(&mut Scale { grads: &mut g_vis, factor });
+            self.model.visit(&mut Scale { grads: &mut g_rest, factor });
+        }
+        let f = self.train.lr_factor(s);
+        let model = self.model.clone();
+        let model = self.optim.step(self.train.lr_vision * f, model, g_vis);
+        self.model = self.optim.step(self.train.lr_rest * f, model, g_rest);
+        let log = StepLog {
+            step: s,
+            robot: scalar(&loss_r)?,
+            human: log_h,
+            ot: log_ot,
+            total: total_v,
+            grad_norm: norm,
+            lr: self.train.lr_rest * f,
+        };
+        self.history.push(log.clone());
+        self.step += 1;
+        Ok(log)
+    }
+
+    /// Mean flow loss over fixed validation batches (noise and times from `seed`, no gradients).
+    pub fn validate(&self, batches: &[TrainBatch], seed: u64) -> Result<f64> {
+        validation_loss(&self.model.valid(), batches, &self.stats, seed, &self.device.clone().inner())
+    }
+
+    /// Writes config, weights, optimizer state, statistics and history to `dir` atomically
+    /// (a sibling temporary folder renamed into place).
+    pub fn save_checkpoint(&self, dir: &Path) -> Result<()> {
+        let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        fs::create_dir_all(parent).map_err(|e| PolicyError::io(parent, e))?;
+        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
+        let tmp = parent.join(format!(".{name}.tmp-{}-{}", std::process::id(), self.step));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+        }
+        fs::create_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+        write_json(&tmp.join(CONFIG_FILE), &self.config)?;
+        write_json(&tmp.join(STATS_FILE), &self.stats)?;
+        let state = TrainState { train: self.train.clone(), step: self.step, history: self.history.clone() };
+        write_json(&tmp.join(STATE_FILE), &state)?;
+        let wpath = tmp.join(WEIGHTS_FILE);
+        self.model
+            .clone()
+            .save_file(&wpath)
+            .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
+        let opath = tmp.join(OPTIM_FILE);
+        self.optim.save(&opath).map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })?;
+        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
+        if dir.exists() {
+            fs::rename(dir, &old).map_err(|e| PolicyError::io(dir, e))?;
+        }
+        fs::rename(&tmp, dir).map_err(|e| PolicyError::io(dir, e))?;
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(|e| PolicyError::io(&old, e))?;
+        }
+        Ok(())
+    }
+
+    /// Restores a trainer from [`Trainer::save_checkpoint`]'s folder.
+    pub fn resume(dir: &Path, device: &Device) -> Result<Self> {
+        let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
+        let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
+        let state: TrainState = read_json(&dir.join(STATE_FILE))?;
+        let mut t = Self::new(config, state.train, stats, device)?;
+        let wpath = dir.join(WEIGHTS_FILE);
+        t.model = t
+            .model
+            .try_load_file(&wpath)
+            .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
+        let opath = dir.join(OPTIM_FILE);
+        t.optim = optimizer(&t.train)
+            .load(&opath)
+            .map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })?;
+        t.step = state.step;
+        t.history = state.history;
+        Ok(t)
+    }
+
+    /// Writes the loss curve as CSV (`step,robot,human,ot,total,grad_norm,lr`), atomically.
+    pub fn write_loss_csv(&self, path: &Path) -> Result<()> {
+        let mut s = String::from("step,robot,human,ot,total,grad_norm,lr\n");
+        let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+        for l in &self.history {
+            s.push_str(&format!(
+                "{},{},{},{},{},{},{}\n",
+                l.step,
+                l.robot,
+                opt(l.human),
+                opt(l.ot),
+                l.total,
+                l.grad_norm,
+                l.lr
+            ));
+        }
+        write_atomic(path, s.as_bytes())
+    }
+}
+
+/// Mean flow loss of `model` over `batches` with noise/times drawn from `seed`.
+pub fn validation_loss(
+    model: &PolicyModel,
+    batches: &[TrainBatch],
+    stats: &PolicyStats,
+    seed: u64,
+    device: &Device,
+) -> Result<f64> {
+    if batches.is_empty() {
+        return Err(PolicyError::Shape("no validation batches".into()));
+    }
+    let mut sum = 0.0;
+    for (i, b) in batches.iter().enumerate() {
+        let mut rng = step_rng(seed, i);
+        let (l, _) = flow_loss(model, b, stats, &mut rng, device)?;
+        sum += scalar(&l)?;
+    }
+    Ok(sum / batches.len() as f64)
+}
+
+#[derive(Serialize, Deserialize)]
+struct TrainState {
+    train: TrainConfig,
+    step: usize,
+    history: Vec<StepLog>,
+}
+
+/// Policy configuration file of a checkpoint.
+pub const CONFIG_FILE: &str = "config.json";
+/// Normalisation statistics file of a checkpoint.
+pub const STATS_FILE: &str = "stats.json";
+/// Trainer state (train config, step, history) of a checkpoint.
+pub const STATE_FILE: &str = "train_state.json";
+/// Model weights (burnpack) of a checkpoint.
+pub const WEIGHTS_FILE: &str = "model.bpk";
+/// Optimizer state (burnpack) of a checkpoint.
+pub const OPTIM_FILE: &str = "optim.bpk";
+
+/// Writes `bytes` to `path` through a temporary file in the same folder.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp: PathBuf = {
+        let mut n = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+        n.push(format!(".tmp-{}", std::process::id()));
+        path.with_file_name(n)
+    };
+    fs::write(&tmp, bytes).map_err(|e| PolicyError::io(&tmp, e))?;
+    fs::rename(&tmp, path).map_err(|e| PolicyError::io(path, e))
+}
+
+fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
+    let s = serde_json::to_string_pretty(v).map_err(|e| PolicyError::Json { path: path.into(), source: e })?;
+    write_atomic(path, s.as_bytes())
+}
+
+/// Reads a JSON file (errors name the file, line and column).
+pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
+    let s = fs::read_to_string(path).map_err(|e| PolicyError::io(path, e))?;
+    serde_json::from_str(&s).map_err(|e| PolicyError::Json { path: path.into(), source: e })
+}

@@ -1,0 +1,8 @@
+//! Integration tests of trihands-policy (one binary to keep link time low on CI).
+
+mod common;
+mod egobridge_tests;
+mod flow_tests;
+mod model_tests;
+mod siglip_import;
+mod train_tests;

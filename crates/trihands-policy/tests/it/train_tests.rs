@@ -1,0 +1,200 @@
+//! Training on the synthetic task, resume, baselines, checkpoints and `Policy::act`.
+
+use trihands_policy::batch::PolicyStats;
+use trihands_policy::config::EgoBridgeConfig;
+use trihands_policy::synthetic::SyntheticTask;
+use trihands_policy::train::step_rng;
+use trihands_policy::{Embodiment, Policy, PolicyConfig, TrainBatch, TrainConfig, Trainer, Variant};
+
+use crate::common::dev;
+
+fn stats_for(c: &PolicyConfig, task: &SyntheticTask) -> PolicyStats {
+    let batches: Vec<TrainBatch> = [Embodiment::Human, Embodiment::Robot]
+        .into_iter()
+        .map(|e| task.batch(e, 256, &mut step_rng(1000 + e.index() as u64, 0)))
+        .collect();
+    PolicyStats {
+        human: PolicyStats::from_batches(&batches, c, Embodiment::Human).expect("human stats"),
+        robot: PolicyStats::from_batches(&batches, c, Embodiment::Robot).expect("robot stats"),
+    }
+}
+
+fn fast_train(steps: usize, batch: usize, seed: u64) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch_size: batch,
+        lr_vision: 1e-3,
+        lr_rest: 3e-3,
+        warmup_steps: 10,
+        seed,
+        ..TrainConfig::default()
+    }
+}
+
+fn mse(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len() as f64
+}
+
+/// Held-out action MSE of the sampled chunks versus always predicting the training-set mean
+/// chunk (per step and dim). A policy that ignores the image cannot beat ≈ 0.5 of it here
+/// (the target is only in the image).
+#[test]
+fn tiny_cotraining_beats_mean_action_baseline() {
+    let c = PolicyConfig::tiny();
+    let mut task = SyntheticTask::new(&c).expect("task");
+    let stats = stats_for(&c, &task);
+    let steps = STEPS;
+    let t0 = std::time::Instant::now();
+    let mut tr = Trainer::new(c.clone(), fast_train(steps, 8, 5), stats, &dev()).expect("trainer");
+    let val = vec![task.batch(Embodiment::Robot, 32, &mut step_rng(77, 0))];
+    let v0 = tr.validate(&val, 1).expect("val");
+    for _ in 0..steps {
+        tr.step(&mut task).expect("step");
+    }
+    eprintln!("{steps} steps in {:?}", t0.elapsed());
+    let v1 = tr.validate(&val, 1).expect("val");
+    assert!(v1 < 0.5 * v0, "validation flow loss {v0} → {v1}");
+    // mean-action baseline from the training distribution
+    let train_b = task.batch(Embodiment::Robot, 256, &mut step_rng(1001, 0));
+    let (h, d) = (c.horizon, c.robot.action_dim);
+    let mut mean = vec![0f32; h * d];
+    for chunk in train_b.actions.chunks(h * d) {
+        mean.iter_mut().zip(chunk).for_each(|(m, v)| *m += v / 256.0);
+    }
+    let test = task.batch(Embodiment::Robot, 64, &mut step_rng(4242, 0));
+    let baseline: Vec<f32> = (0..64).flat_map(|_| mean.iter().copied()).collect();
+    let base_mse = mse(&baseline, &test.actions);
+    let policy = Policy::from_trainer(&tr);
+    let pred = policy.act_seeded(&test.obs, 3).expect("act");
+    assert_eq!((pred.batch, pred.horizon, pred.dim), (64, 30, 4));
+    let pol_mse = mse(&pred.actions, &test.actions);
+    eprintln!("policy MSE {pol_mse} vs mean baseline {base_mse}, val {v0} -> {v1}");
+    assert!(pol_mse < 0.35 * base_mse, "policy MSE {pol_mse} vs mean baseline {base_mse}");
+}
+
+const STEPS: usize = 150;
+
+#[test]
+fn resume_reproduces_the_loss_curve_bit_for_bit() {
+    let c = PolicyConfig::tiny();
+    let mut task = SyntheticTask::new(&c).expect("task");
+    let stats = stats_for(&c, &task);
+    let cfg = fast_train(6, 4, 9);
+    let dir = tempfile::tempdir().expect("tmp");
+    let ck = dir.path().join("ckpt");
+    let mut a = Trainer::new(c.clone(), cfg.clone(), stats.clone(), &dev()).expect("trainer");
+    for _ in 0..3 {
+        a.step(&mut task).expect("step");
+    }
+    a.save_checkpoint(&ck).expect("save");
+    a.save_checkpoint(&ck).expect("overwrite is atomic too");
+    for _ in 0..3 {
+        a.step(&mut task).expect("step");
+    }
+    let mut b = Trainer::resume(&ck, &dev()).expect("resume");
+    assert_eq!(b.step, 3);
+    for _ in 0..3 {
+        b.step(&mut task).expect("step");
+    }
+    assert_eq!(a.history.len(), 6);
+    for (k, (x, y)) in a.history.iter().zip(&b.history).enumerate() {
+        if k >= 3 {
+            // continued steps: recomputed after the resume, identical to the bit
+            assert_eq!(x.total.to_bits(), y.total.to_bits(), "step {}: {} vs {}", x.step, x.total, y.total);
+            assert_eq!(x.robot.to_bits(), y.robot.to_bits());
+            assert_eq!(x.grad_norm.to_bits(), y.grad_norm.to_bits());
+        } else {
+            // logged steps read back from train_state.json (decimal round trip)
+            assert!((x.total - y.total).abs() <= 1e-12 * x.total.abs());
+        }
+    }
+    // the saved policy acts like the live one
+    let p_live = Policy::from_trainer(&a);
+    let p_ck = Policy::load(&ck, &dev()).expect("load");
+    let obs = task.batch(Embodiment::Robot, 1, &mut step_rng(5, 0)).obs;
+    assert_ne!(p_live.act(&obs).expect("act").actions, p_ck.act(&obs).expect("act").actions, "ckpt is at step 3");
+    let p_b = Policy::from_trainer(&b);
+    assert_eq!(p_live.act(&obs).expect("act").actions, p_b.act(&obs).expect("act").actions);
+    let csv = dir.path().join("loss.csv");
+    a.write_loss_csv(&csv).expect("csv");
+    assert_eq!(std::fs::read_to_string(&csv).expect("csv").lines().count(), 7);
+    assert!(Trainer::resume(&dir.path().join("nope"), &dev()).is_err());
+}
+
+#[test]
+fn every_baseline_trains_a_few_steps() {
+    let variants = [
+        Variant::SharedHeads,
+        Variant::ClsToken,
+        Variant::EgoBridge(EgoBridgeConfig { lambda: 1e-4, ..EgoBridgeConfig::default() }),
+    ];
+    for v in variants {
+        let c = PolicyConfig::tiny().with_variant(v.clone());
+        let mut task = SyntheticTask::new(&c).expect("task");
+        let stats = stats_for(&c, &task);
+        let mut tr = Trainer::new(c.clone(), fast_train(4, 4, 2), stats, &dev()).expect("trainer");
+        let mut logs = Vec::new();
+        for _ in 0..4 {
+            logs.push(tr.step(&mut task).expect("step"));
+        }
+        assert!(logs.iter().all(|l| l.total.is_finite() && l.human.is_some()), "{v:?}");
+        if matches!(v, Variant::EgoBridge(_)) {
+            assert!(logs.iter().all(|l| l.ot.is_some_and(f64::is_finite)));
+        }
+        let p = Policy::from_trainer(&tr);
+        let obs = task.batch(Embodiment::Human, 2, &mut step_rng(1, 0)).obs;
+        let chunk = p.act(&obs).expect("act");
+        assert_eq!(chunk.actions.len(), 2 * 30 * c.human.action_dim);
+        assert_eq!(chunk.to_execute(1).map(<[f32]>::len), Some(15 * c.human.action_dim));
+    }
+}
+
+#[test]
+fn robot_only_arm_draws_no_human_batches() {
+    let c = PolicyConfig::tiny();
+    let mut task = SyntheticTask::new(&c).expect("task");
+    let stats = stats_for(&c, &task);
+    let mut cfg = fast_train(2, 4, 3);
+    cfg.cotrain = false;
+    let mut tr = Trainer::new(c, cfg, stats, &dev()).expect("trainer");
+    let l = tr.step(&mut task).expect("step");
+    assert!(l.human.is_none());
+    assert_eq!(l.total.to_bits(), l.robot.to_bits());
+}
+
+#[test]
+fn act_is_reproducible_and_denormalised() {
+    let c = PolicyConfig::tiny();
+    let p = Policy::random(&c, 1, &dev()).expect("policy");
+    let task = SyntheticTask::new(&c).expect("task");
+    let obs = task.batch(Embodiment::Robot, 1, &mut step_rng(2, 0)).obs;
+    let a = p.act_seeded(&obs, 4).expect("act");
+    let b = p.act_seeded(&obs, 4).expect("act");
+    assert_eq!(a, b);
+    assert_ne!(a.actions, p.act_seeded(&obs, 5).expect("act").actions);
+    assert!(p.act_with_noise(&obs, &[0.0; 3]).is_err());
+}
+
+#[test]
+fn tmp_fresh_runs_identical() {
+    let c = PolicyConfig::tiny();
+    let mut task = SyntheticTask::new(&c).expect("task");
+    let stats = stats_for(&c, &task);
+    let cfg = fast_train(6, 4, 9);
+    let run = |task: &mut SyntheticTask| {
+        let mut a = Trainer::new(c.clone(), cfg.clone(), stats.clone(), &dev()).expect("trainer");
+        for _ in 0..6 {
+            a.step(task).expect("step");
+        }
+        a.history.iter().map(|l| l.total.to_bits()).collect::<Vec<_>>()
+    };
+    let x = run(&mut task);
+    let y = run(&mut task);
+    eprintln!("{x:?}\n{y:?}");
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let z = pool.install(|| run(&mut task));
+    let w = pool.install(|| run(&mut task));
+    eprintln!("{z:?}\n{w:?}");
+    assert_eq!(z, w);
+    assert_eq!(x, y);
+}
