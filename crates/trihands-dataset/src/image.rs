@@ -1,0 +1,278 @@
+//! The image pipeline: decode → (undistort) → crop → resize to the model input → seeded augmentation.
+//!
+//! * Decoding: PNG/JPEG files ([`load_image`]) or the encoded bytes of LeRobot `image` columns
+//!   ([`decode_image`]); always converted to RGB8.
+//! * Geometry: a square crop (the largest centred square, or with augmentation a random square covering
+//!   `crop_scale` of the short side at a random position), resized to `size × size` (default 224) with a
+//!   triangle (bilinear, anti-aliased) filter.
+//! * Colour jitter (with augmentation): brightness, contrast and saturation factors drawn uniformly from
+//!   `[1 − j, 1 + j]`, applied in that order on the output image (contrast and saturation around the
+//!   Rec. 601 luma), as torchvision's `ColorJitter` without hue.
+//! * Determinism: [`ImagePipeline::process`] takes a per-sample seed; the same seed gives the same crop and
+//!   jitter regardless of thread or order. The paper also augments at test time, so nothing here is
+//!   train-only.
+
+use std::path::Path;
+
+use image::imageops::FilterType;
+use image::{Rgb, RgbImage};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{DatasetError, Result};
+
+/// Augmentation settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Augment {
+    /// Random-crop side as a fraction of the short side, drawn uniformly from `[min, max]` (default 0.85–1).
+    pub crop_scale: (f32, f32),
+    /// Brightness jitter `j` (default 0.2).
+    pub brightness: f32,
+    /// Contrast jitter (default 0.2).
+    pub contrast: f32,
+    /// Saturation jitter (default 0.2).
+    pub saturation: f32,
+}
+
+impl Default for Augment {
+    fn default() -> Self {
+        Self { crop_scale: (0.85, 1.0), brightness: 0.2, contrast: 0.2, saturation: 0.2 }
+    }
+}
+
+/// Pipeline settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImageConfig {
+    /// Output side in pixels (default 224).
+    pub size: u32,
+    /// Augmentation, or `None` for the deterministic centre crop.
+    pub augment: Option<Augment>,
+}
+
+impl Default for ImageConfig {
+    fn default() -> Self {
+        Self { size: 224, augment: Some(Augment::default()) }
+    }
+}
+
+/// Decodes PNG or JPEG bytes to RGB8; `name` goes into the error.
+pub fn decode_image(bytes: &[u8], name: &str) -> Result<RgbImage> {
+    image::load_from_memory(bytes)
+        .map(|i| i.to_rgb8())
+        .map_err(|e| DatasetError::Image { source_name: name.into(), message: e.to_string() })
+}
+
+/// Reads a PNG or JPEG file to RGB8.
+pub fn load_image(path: &Path) -> Result<RgbImage> {
+    let bytes = std::fs::read(path).map_err(crate::error::io_err(path))?;
+    decode_image(&bytes, &path.display().to_string())
+}
+
+/// Encodes RGB8 as PNG bytes.
+pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .map_err(|e| DatasetError::Image { source_name: "png encoder".into(), message: e.to_string() })?;
+    Ok(out.into_inner())
+}
+
+/// Channel-first float tensor data `[3, H, W]` in [0, 1] (lerobot's layout for images).
+pub fn chw_f32(img: &RgbImage) -> Vec<f32> {
+    let (w, h) = img.dimensions();
+    let plane = (w * h) as usize;
+    let mut out = vec![0.0f32; 3 * plane];
+    for (i, p) in img.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * plane + i] = f32::from(p[c]) / 255.0;
+        }
+    }
+    out
+}
+
+/// The per-sample random choices (exposed for tests and logging).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AugmentDraw {
+    /// Crop rectangle `(x, y, side)` in source pixels.
+    pub crop: (u32, u32, u32),
+    /// Brightness factor.
+    pub brightness: f32,
+    /// Contrast factor.
+    pub contrast: f32,
+    /// Saturation factor.
+    pub saturation: f32,
+}
+
+/// The image pipeline.
+#[derive(Clone)]
+pub struct ImagePipeline {
+    config: ImageConfig,
+    undistort: Option<Undistort>,
+}
+
+/// A first step that maps the raw frame into the target pinhole (undistortion).
+pub type Undistort = std::sync::Arc<dyn Fn(&RgbImage) -> Result<RgbImage> + Send + Sync>;
+
+impl std::fmt::Debug for ImagePipeline {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ImagePipeline")
+            .field("config", &self.config)
+            .field("undistort", &self.undistort.is_some())
+            .finish()
+    }
+}
+
+fn uniform(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
+    if hi > lo { rng.random_range(lo..=hi) } else { lo }
+}
+
+impl ImagePipeline {
+    /// A pipeline without undistortion.
+    pub fn new(config: ImageConfig) -> Result<Self> {
+        if config.size == 0 {
+            return Err(DatasetError::InvalidInput("image size must be positive".into()));
+        }
+        if let Some(a) = config.augment {
+            let (lo, hi) = a.crop_scale;
+            let ok = lo > 0.0
+                && lo <= hi
+                && hi <= 1.0
+                && [a.brightness, a.contrast, a.saturation].iter().all(|j| (0.0..1.0).contains(j));
+            if !ok {
+                return Err(DatasetError::InvalidInput(format!("bad augmentation settings {a:?}")));
+            }
+        }
+        Ok(Self { config, undistort: None })
+    }
+
+    /// Adds an undistortion step (raw frame → target pinhole) before cropping and resizing.
+    pub fn with_undistortion(mut self, undistort: Undistort) -> Self {
+        self.undistort = Some(undistort);
+        self
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ImageConfig {
+        &self.config
+    }
+
+    /// The random choices for a `width × height` source and a sample seed (`None`: no augmentation).
+    pub fn draw(&self, width: u32, height: u32, seed: Option<u64>) -> AugmentDraw {
+        let short = width.min(height);
+        let centred = |side: u32| ((width - side) / 2, (height - side) / 2, side);
+        match (self.config.augment, seed) {
+            (Some(a), Some(seed)) => {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let scale = uniform(&mut rng, a.crop_scale.0, a.crop_scale.1);
+                let side = ((short as f32 * scale).round() as u32).clamp(1, short.max(1));
+                let x = rng.random_range(0..=width - side);
+                let y = rng.random_range(0..=height - side);
+                AugmentDraw {
+                    crop: (x, y, side),
+                    brightness: uniform(&mut rng, 1.0 - a.brightness, 1.0 + a.brightness),
+                    contrast: uniform(&mut rng, 1.0 - a.contrast, 1.0 + a.contrast),
+                    saturation: uniform(&mut rng, 1.0 - a.saturation, 1.0 + a.saturation),
+                }
+            }
+            _ => AugmentDraw { crop: centred(short), brightness: 1.0, contrast: 1.0, saturation: 1.0 },
+        }
+    }
+
+    /// Runs the pipeline on one image. `seed` selects the augmentation (ignored without augmentation;
+    /// `None` gives the centre crop without jitter).
+    pub fn process(&self, source: &RgbImage, seed: Option<u64>) -> Result<RgbImage> {
+        let undistorted;
+        let img = match &self.undistort {
+            Some(undistort) => {
+                undistorted = undistort(source)?;
+                &undistorted
+            }
+            None => source,
+        };
+        let (w, h) = img.dimensions();
+        if w == 0 || h == 0 {
+            return Err(DatasetError::Image { source_name: "pipeline input".into(), message: "empty image".into() });
+        }
+        let d = self.draw(w, h, seed);
+        let (x, y, side) = d.crop;
+        let view = image::imageops::crop_imm(img, x, y, side, side);
+        let size = self.config.size;
+        let mut out = if side == size {
+            view.to_image()
+        } else {
+            image::imageops::resize(&*view, size, size, FilterType::Triangle)
+        };
+        if (d.brightness, d.contrast, d.saturation) != (1.0, 1.0, 1.0) {
+            jitter(&mut out, d.brightness, d.contrast, d.saturation);
+        }
+        Ok(out)
+    }
+}
+
+fn luma(p: &Rgb<u8>) -> f32 {
+    0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2])
+}
+
+fn jitter(img: &mut RgbImage, brightness: f32, contrast: f32, saturation: f32) {
+    let n = (img.width() * img.height()).max(1) as f32;
+    // Mean luma after brightness (brightness scales luma linearly).
+    let mean = img.pixels().map(luma).sum::<f32>() / n * brightness;
+    for p in img.pixels_mut() {
+        let mut c = [0.0f32; 3];
+        for k in 0..3 {
+            let b = (f32::from(p[k]) * brightness).clamp(0.0, 255.0);
+            c[k] = ((b - mean) * contrast + mean).clamp(0.0, 255.0);
+        }
+        let g = 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
+        for k in 0..3 {
+            p[k] = ((c[k] - g) * saturation + g).clamp(0.0, 255.0).round() as u8;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(w: u32, h: u32) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| Rgb([(x * 255 / w.max(1)) as u8, (y * 255 / h.max(1)) as u8, 128]))
+    }
+
+    #[test]
+    fn centre_crop_and_resize() {
+        let p = ImagePipeline::new(ImageConfig { size: 32, augment: None }).unwrap();
+        let out = p.process(&gradient(128, 64), Some(3)).unwrap();
+        assert_eq!(out.dimensions(), (32, 32));
+        assert_eq!(p.draw(128, 64, Some(3)).crop, (32, 0, 64));
+        // Centre crop keeps the middle: the red channel spans ~64..191 of the source gradient.
+        let r0 = out.get_pixel(0, 16)[0];
+        let r1 = out.get_pixel(31, 16)[0];
+        assert!((60..80).contains(&r0) && (175..195).contains(&r1), "{r0} {r1}");
+    }
+
+    #[test]
+    fn augmentation_is_seeded() {
+        let p = ImagePipeline::new(ImageConfig { size: 48, augment: Some(Augment::default()) }).unwrap();
+        let img = gradient(100, 80);
+        let a = p.process(&img, Some(11)).unwrap();
+        assert_eq!(a, p.process(&img, Some(11)).unwrap());
+        assert_ne!(a, p.process(&img, Some(12)).unwrap());
+        let d = p.draw(100, 80, Some(11));
+        assert!(d.crop.2 >= 68 && d.crop.2 <= 80 && d.crop.0 + d.crop.2 <= 100 && d.crop.1 + d.crop.2 <= 80);
+        assert!((0.8..=1.2).contains(&d.brightness));
+        assert!(ImagePipeline::new(ImageConfig { size: 0, augment: None }).is_err());
+        let bad = Augment { crop_scale: (0.0, 1.0), ..Augment::default() };
+        assert!(ImagePipeline::new(ImageConfig { size: 8, augment: Some(bad) }).is_err());
+    }
+
+    #[test]
+    fn png_round_trip_and_chw() {
+        let img = gradient(7, 5);
+        let png = encode_png(&img).unwrap();
+        assert_eq!(decode_image(&png, "x").unwrap(), img);
+        assert!(matches!(decode_image(b"not an image", "row 3"), Err(DatasetError::Image { .. })));
+        let t = chw_f32(&img);
+        assert_eq!(t.len(), 3 * 35);
+        assert!((t[35 * 2] - 128.0 / 255.0).abs() < 1e-7);
+    }
+}

@@ -1,0 +1,455 @@
+//! Streaming, mergeable statistics with exact quantiles, and the invertible normaliser.
+//!
+//! # Statistics
+//! [`StatsAccumulator`] takes action (or state) vectors one at a time or a chunk set at a time, and two
+//! accumulators [`merge`](StatsAccumulator::merge) into one, so shards built on different machines reduce to
+//! the same result as a single pass. Quantiles are **exact** and equal numpy's default
+//! (`np.percentile(x, q, method="linear")`): the accumulator keeps every value of each tracked dimension,
+//! quantised to `f32` (the precision trihands and lerobot store actions at; 4 bytes per value per dimension,
+//! 360 MB for 1M frames × 30 steps × 3 position dimensions), and [`finish`](StatsAccumulator::finish) sorts
+//! them. Mean and standard deviation (population, `ddof = 0`, like numpy and lerobot) are then computed over
+//! the sorted values, so they do not depend on the order (or sharding) in which values arrived: merged stats are
+//! bit-identical to single-pass stats. No approximate sketch is offered.
+//!
+//! # Normalisation
+//! Per source dataset (human and robot separately), only [`DimKind::Position`] dimensions are normalised;
+//! rotation entries (already in [−1, 1]) and the ternary grasp are left untouched, as the paper does.
+//! [`Scaling::MeanCentred`] (default, the paper's recipe) subtracts the mean and divides by
+//! `max(q99 − mean, mean − q01)`, so the 1st–99th percentile range lands inside ±1 with the mean at 0;
+//! [`Scaling::Quantile`] is lerobot's `QUANTILES` mode, `2 (x − q01) / (q99 − q01) − 1`.
+//! Values outside the percentile range are handled by [`OutlierMode`]: `Clip` clamps normalised values to
+//! ±1 (the paper's "filtering" read as clipping), `Drop` leaves values unclamped and reports samples with any
+//! position outside `[q01, q99]` through [`Normalizer::keeps`] so the caller drops them (the paper's
+//! "filtering" read literally). lerobot itself does neither (no clipping). The mode and scaling are written
+//! into the JSON stats file. [`Normalizer::denormalize`] inverts [`Normalizer::normalize`] exactly up to
+//! rounding (values that `Clip` clamped come back as the percentile bound).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::action::DimKind;
+use crate::chunk::Chunks;
+use crate::error::{DatasetError, Result};
+use crate::io_util::write_atomic;
+
+/// Serde for `Vec<f64>` where non-finite entries are written as JSON `null` and read back as NaN.
+mod nullable {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|x| if x.is_finite() { Some(*x) } else { None }))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+    }
+}
+
+/// The quantiles lerobot stores (`DEFAULT_QUANTILES`).
+pub const QUANTILES: [f64; 5] = [0.01, 0.10, 0.50, 0.90, 0.99];
+
+/// Streaming per-dimension statistics whose state merges across shards.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StatsAccumulator {
+    dim: usize,
+    count: u64,
+    min: Vec<f64>,
+    max: Vec<f64>,
+    /// Kept values per tracked dimension (`None` for dimensions without quantiles).
+    values: Vec<Option<Vec<f32>>>,
+    /// Neumaier sums (sum, compensation) and sums of squares for untracked dimensions.
+    sums: Vec<[f64; 4]>,
+}
+
+fn neumaier(acc: &mut [f64; 4], x: f64, slot: usize) {
+    let (s, c) = (acc[slot], acc[slot + 1]);
+    let t = s + x;
+    let comp = if s.abs() >= x.abs() { (s - t) + x } else { (x - t) + s };
+    acc[slot] = t;
+    acc[slot + 1] = c + comp;
+}
+
+/// numpy's `_lerp` (numpy ≥ 1.22): `a + (b − a)·t`, computed from `b` when `t ≥ 0.5`.
+fn lerp(a: f64, b: f64, t: f64) -> f64 {
+    let diff = b - a;
+    if t >= 0.5 { b - diff * (1.0 - t) } else { a + diff * t }
+}
+
+/// numpy's linear-interpolation quantile of sorted, non-empty data; `q` in [0, 1].
+pub fn quantile_sorted(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() || !(0.0..=1.0).contains(&q) {
+        return None;
+    }
+    let h = (sorted.len() - 1) as f64 * q;
+    let lo = h.floor();
+    let t = h - lo;
+    let i = lo as usize;
+    let a = *sorted.get(i)?;
+    let b = *sorted.get(i + 1).unwrap_or(&a);
+    Some(lerp(a, b, t))
+}
+
+impl StatsAccumulator {
+    /// An accumulator for `dim`-vectors that keeps quantiles for every dimension.
+    pub fn new(dim: usize) -> Self {
+        Self::with_quantile_dims(&vec![true; dim])
+    }
+
+    /// An accumulator keeping exact quantiles only where `track[d]` is true (the others get count, min, max,
+    /// mean and std from compensated running sums, and NaN quantiles).
+    pub fn with_quantile_dims(track: &[bool]) -> Self {
+        let dim = track.len();
+        Self {
+            dim,
+            count: 0,
+            min: vec![f64::INFINITY; dim],
+            max: vec![f64::NEG_INFINITY; dim],
+            values: track.iter().map(|&t| if t { Some(Vec::new()) } else { None }).collect(),
+            sums: vec![[0.0; 4]; dim],
+        }
+    }
+
+    /// Vector dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Vectors seen so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Adds one vector; errors on a wrong length or a non-finite value (nothing is added then).
+    pub fn push(&mut self, x: &[f64]) -> Result<()> {
+        if x.len() != self.dim {
+            return Err(DatasetError::InvalidInput(format!("stats of {}-vectors got {} values", self.dim, x.len())));
+        }
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(DatasetError::InvalidInput("stats input holds a non-finite value".into()));
+        }
+        for (d, &v) in x.iter().enumerate() {
+            let v = v as f32;
+            let vf = f64::from(v);
+            self.min[d] = self.min[d].min(vf);
+            self.max[d] = self.max[d].max(vf);
+            match &mut self.values[d] {
+                Some(vals) => vals.push(v),
+                None => {
+                    neumaier(&mut self.sums[d], vf, 0);
+                    neumaier(&mut self.sums[d], vf * vf, 2);
+                }
+            }
+        }
+        self.count += 1;
+        Ok(())
+    }
+
+    /// Adds every non-padded step of every chunk.
+    pub fn push_chunks(&mut self, chunks: &Chunks) -> Result<()> {
+        if chunks.dim != self.dim {
+            return Err(DatasetError::InvalidInput(format!(
+                "stats of {}-vectors got {}-d chunks",
+                self.dim, chunks.dim
+            )));
+        }
+        for (step, pad) in chunks.actions.chunks_exact(chunks.dim).zip(&chunks.is_pad) {
+            if !pad {
+                self.push(step)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Merges another shard's state into this one.
+    pub fn merge(&mut self, other: &StatsAccumulator) -> Result<()> {
+        let same_tracking = self.values.iter().zip(&other.values).all(|(a, b)| a.is_some() == b.is_some());
+        if other.dim != self.dim || !same_tracking {
+            return Err(DatasetError::InvalidInput("merging stats of different shapes".into()));
+        }
+        self.count += other.count;
+        for d in 0..self.dim {
+            self.min[d] = self.min[d].min(other.min[d]);
+            self.max[d] = self.max[d].max(other.max[d]);
+            if let (Some(a), Some(b)) = (&mut self.values[d], &other.values[d]) {
+                a.extend_from_slice(b);
+            }
+            let o = other.sums[d];
+            neumaier(&mut self.sums[d], o[0], 0);
+            neumaier(&mut self.sums[d], o[1], 0);
+            neumaier(&mut self.sums[d], o[2], 2);
+            neumaier(&mut self.sums[d], o[3], 2);
+        }
+        Ok(())
+    }
+
+    /// Final statistics (sorts the kept values). Errors when nothing was pushed.
+    pub fn finish(&self, names: &[String]) -> Result<FeatureStats> {
+        if self.count == 0 {
+            return Err(DatasetError::InvalidInput("statistics of an empty set".into()));
+        }
+        let n = self.count as f64;
+        let mut stats = FeatureStats {
+            names: names.to_vec(),
+            count: self.count,
+            min: self.min.clone(),
+            max: self.max.clone(),
+            mean: vec![0.0; self.dim],
+            std: vec![0.0; self.dim],
+            q01: vec![f64::NAN; self.dim],
+            q10: vec![f64::NAN; self.dim],
+            q50: vec![f64::NAN; self.dim],
+            q90: vec![f64::NAN; self.dim],
+            q99: vec![f64::NAN; self.dim],
+        };
+        for d in 0..self.dim {
+            match &self.values[d] {
+                Some(vals) => {
+                    let mut sorted: Vec<f64> = vals.iter().map(|&v| f64::from(v)).collect();
+                    sorted.sort_unstable_by(f64::total_cmp);
+                    let mut acc = [0.0; 4];
+                    for &v in &sorted {
+                        neumaier(&mut acc, v, 0);
+                    }
+                    let mean = (acc[0] + acc[1]) / n;
+                    let mut acc2 = [0.0; 4];
+                    for &v in &sorted {
+                        neumaier(&mut acc2, (v - mean) * (v - mean), 0);
+                    }
+                    stats.mean[d] = mean;
+                    stats.std[d] = ((acc2[0] + acc2[1]) / n).sqrt();
+                    let qs: Vec<f64> =
+                        QUANTILES.iter().map(|&q| quantile_sorted(&sorted, q).unwrap_or(f64::NAN)).collect();
+                    stats.q01[d] = qs[0];
+                    stats.q10[d] = qs[1];
+                    stats.q50[d] = qs[2];
+                    stats.q90[d] = qs[3];
+                    stats.q99[d] = qs[4];
+                }
+                None => {
+                    let s = self.sums[d];
+                    let mean = (s[0] + s[1]) / n;
+                    stats.mean[d] = mean;
+                    stats.std[d] = ((s[2] + s[3]) / n - mean * mean).max(0.0).sqrt();
+                }
+            }
+        }
+        Ok(stats)
+    }
+}
+
+/// Per-dimension statistics of one feature (the lerobot `stats.json` fields).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FeatureStats {
+    /// Dimension names.
+    pub names: Vec<String>,
+    /// Number of vectors.
+    pub count: u64,
+    /// Minimum per dimension.
+    #[serde(with = "nullable")]
+    pub min: Vec<f64>,
+    /// Maximum per dimension.
+    #[serde(with = "nullable")]
+    pub max: Vec<f64>,
+    /// Mean per dimension.
+    #[serde(with = "nullable")]
+    pub mean: Vec<f64>,
+    /// Population standard deviation per dimension.
+    #[serde(with = "nullable")]
+    pub std: Vec<f64>,
+    /// 1st percentile (NaN where not tracked).
+    #[serde(with = "nullable")]
+    pub q01: Vec<f64>,
+    /// 10th percentile.
+    #[serde(with = "nullable")]
+    pub q10: Vec<f64>,
+    /// Median.
+    #[serde(with = "nullable")]
+    pub q50: Vec<f64>,
+    /// 90th percentile.
+    #[serde(with = "nullable")]
+    pub q90: Vec<f64>,
+    /// 99th percentile.
+    #[serde(with = "nullable")]
+    pub q99: Vec<f64>,
+}
+
+/// What happens to values outside the 1st–99th percentile range.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OutlierMode {
+    /// Clamp normalised values to ±1. Default.
+    #[default]
+    Clip,
+    /// Keep values unclamped; [`Normalizer::keeps`] flags samples to drop.
+    Drop,
+}
+
+/// How positions are mapped to ±1.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Scaling {
+    /// `(x − mean) / max(q99 − mean, mean − q01)`: the paper's mean-centring. Default.
+    #[default]
+    MeanCentred,
+    /// `2 (x − q01) / (q99 − q01) − 1`: lerobot's `QUANTILES`.
+    Quantile,
+}
+
+/// Smallest half-range used as a divisor (lerobot's eps), so constant dimensions stay invertible.
+pub const MIN_HALF_RANGE: f64 = 1e-8;
+
+/// An invertible per-dimension normaliser for one feature of one source dataset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    /// Outlier handling.
+    pub mode: OutlierMode,
+    /// Scaling rule.
+    pub scaling: Scaling,
+    /// Kind of each dimension; only positions are normalised.
+    pub kinds: Vec<DimKind>,
+    /// Offset per dimension (0 for untouched dimensions).
+    pub center: Vec<f64>,
+    /// Divisor per dimension (1 for untouched dimensions).
+    pub half_range: Vec<f64>,
+    /// Lower bound of kept values (q01; NaN, i.e. unbounded, for untouched dimensions).
+    #[serde(with = "nullable")]
+    pub lower: Vec<f64>,
+    /// Upper bound of kept values (q99; NaN for untouched dimensions).
+    #[serde(with = "nullable")]
+    pub upper: Vec<f64>,
+    /// The statistics the normaliser was built from.
+    pub stats: FeatureStats,
+}
+
+impl Normalizer {
+    /// Builds a normaliser from statistics; position dimensions need finite q01/q99.
+    pub fn new(stats: FeatureStats, kinds: &[DimKind], mode: OutlierMode, scaling: Scaling) -> Result<Self> {
+        let dim = kinds.len();
+        if stats.mean.len() != dim || stats.q01.len() != dim || stats.q99.len() != dim {
+            return Err(DatasetError::InvalidInput(format!(
+                "stats have {} dimensions, the action space {}",
+                stats.mean.len(),
+                dim
+            )));
+        }
+        let mut center = vec![0.0; dim];
+        let mut half_range = vec![1.0; dim];
+        let mut lower = vec![f64::NAN; dim];
+        let mut upper = vec![f64::NAN; dim];
+        for d in 0..dim {
+            if kinds[d] != DimKind::Position {
+                continue;
+            }
+            let (q01, q99, mean) = (stats.q01[d], stats.q99[d], stats.mean[d]);
+            if !(q01.is_finite() && q99.is_finite() && mean.is_finite()) {
+                return Err(DatasetError::InvalidInput(format!("dimension {d} has no finite q01/q99/mean")));
+            }
+            let (c, h) = match scaling {
+                Scaling::MeanCentred => (mean, (q99 - mean).max(mean - q01)),
+                Scaling::Quantile => (0.5 * (q01 + q99), 0.5 * (q99 - q01)),
+            };
+            center[d] = c;
+            half_range[d] = h.max(MIN_HALF_RANGE);
+            lower[d] = q01;
+            upper[d] = q99;
+        }
+        Ok(Self { mode, scaling, kinds: kinds.to_vec(), center, half_range, lower, upper, stats })
+    }
+
+    /// Normalises one vector in place.
+    pub fn normalize(&self, x: &mut [f64]) {
+        for (d, v) in x.iter_mut().enumerate().take(self.kinds.len()) {
+            if self.kinds[d] == DimKind::Position {
+                let y = (*v - self.center[d]) / self.half_range[d];
+                *v = match self.mode {
+                    OutlierMode::Clip => y.clamp(-1.0, 1.0),
+                    OutlierMode::Drop => y,
+                };
+            }
+        }
+    }
+
+    /// Inverts [`Self::normalize`] in place.
+    pub fn denormalize(&self, y: &mut [f64]) {
+        for (d, v) in y.iter_mut().enumerate().take(self.kinds.len()) {
+            if self.kinds[d] == DimKind::Position {
+                *v = *v * self.half_range[d] + self.center[d];
+            }
+        }
+    }
+
+    /// Whether a raw (unnormalised) vector lies inside `[q01, q99]` on every position dimension. In
+    /// [`OutlierMode::Drop`] samples for which this is false are dropped; in `Clip` it is always true.
+    pub fn keeps(&self, x: &[f64]) -> bool {
+        self.mode == OutlierMode::Clip
+            || (0..self.kinds.len()).filter(|&d| self.kinds[d] == DimKind::Position).all(|d| {
+                match (x.get(d), self.lower.get(d), self.upper.get(d)) {
+                    (Some(v), Some(lo), Some(hi)) => *v >= *lo && *v <= *hi,
+                    _ => false,
+                }
+            })
+    }
+
+    /// Whether every non-padded step of chunk `i` is kept.
+    pub fn keeps_chunk(&self, chunks: &Chunks, i: usize) -> bool {
+        (0..chunks.horizon).all(|k| {
+            let padded = chunks.pad(i).and_then(|p| p.get(k)).copied().unwrap_or(true);
+            padded || chunks.step(i, k).is_some_and(|s| self.keeps(s))
+        })
+    }
+}
+
+/// The trihands stats file: one normaliser per feature, plus where it came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StatsFile {
+    /// Always `"trihands-stats/1"`.
+    pub format: String,
+    /// Source dataset label (`"human"`, `"robot"`, a repo id…).
+    pub source: String,
+    /// `"exact"`: numpy-linear quantiles over all values.
+    pub quantile_method: String,
+    /// Normalisers by feature key (`"action"`, …).
+    pub features: BTreeMap<String, Normalizer>,
+}
+
+/// Format tag of [`StatsFile`].
+pub const STATS_FORMAT: &str = "trihands-stats/1";
+
+impl StatsFile {
+    /// A stats file with one feature.
+    pub fn new(source: &str, feature: &str, normalizer: Normalizer) -> Self {
+        let mut features = BTreeMap::new();
+        features.insert(feature.to_string(), normalizer);
+        Self { format: STATS_FORMAT.into(), source: source.into(), quantile_method: "exact".into(), features }
+    }
+
+    /// Serialises to pretty JSON (NaN quantiles of untracked dimensions become `null`).
+    pub fn to_json(&self) -> Result<String> {
+        serde_json::to_string_pretty(self).map_err(|e| DatasetError::InvalidInput(format!("stats to JSON: {e}")))
+    }
+
+    /// Writes the file atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        write_atomic(path, self.to_json()?.as_bytes())
+    }
+
+    /// Reads a stats file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(crate::error::io_err(path))?;
+        let file: StatsFile = serde_json::from_str(&text).map_err(|e| DatasetError::Json {
+            path: path.into(),
+            line: e.line(),
+            message: e.to_string(),
+        })?;
+        if file.format != STATS_FORMAT {
+            return Err(DatasetError::Unsupported {
+                path: path.into(),
+                message: format!("stats format {}", file.format),
+            });
+        }
+        Ok(file)
+    }
+}
