@@ -7,14 +7,14 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use trihands_robot::executor::{ChunkExecutor, ExecutorConfig, demo_base_from_camera, demo_replay};
-use trihands_robot::kinematics::HOME;
+use trihands_robot::kinematics::READY;
 use trihands_robot::sim::{LockstepArm, SimConfig, SimulatedPiper, spawn_realtime};
 use trihands_robot::{ArmModel, DriverConfig, PiperDriver, SafetyEnvelope, SimClock, SystemClock, ZeroConvention};
 
 fn bench(c: &mut Criterion) {
     let arm = ArmModel::piper(ZeroConvention::V1_6_3).expect("model");
     let cam = demo_base_from_camera();
-    let replay = demo_replay(&arm, &cam, &HOME, 2.0, 30.0, 30, 15);
+    let replay = demo_replay(&arm, &cam, &READY, 2.0, 30.0, 30, 15);
     let chunks = replay.action_chunks().expect("chunks");
     let cfg = DriverConfig { expected_zero: Some(ZeroConvention::V1_6_3), ..DriverConfig::default() };
 

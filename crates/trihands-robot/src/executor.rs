@@ -256,6 +256,10 @@ impl ChunkExecutor {
         driver: &mut PiperDriver<B, C>,
         chunk: &ActionChunk,
     ) -> Result<ChunkReport> {
+        if self.estop.is_triggered() {
+            driver.emergency_stop()?;
+            return Err(RobotError::EmergencyStop);
+        }
         driver.poll()?;
         let fresh = Self::feedback_age(driver).is_some_and(|age| age <= self.config.hold_after);
         let Some(feedback) = driver.state().joints().filter(|_| fresh) else {

@@ -3,7 +3,9 @@
 //!
 //! The error of a candidate `q` is the 6-vector `e = [p* − p ; log(R*·Rᵀ)]` (base axes), which is what the
 //! geometric Jacobian maps joint steps to. Each iteration solves `(JᵀWJ + λ·diag(JᵀWJ) + μI)·Δq = JᵀW·e`
-//! (W weights rotation by [`IkConfig::rotation_weight_m`]² so both terms are in metres), clamps `q + Δq`
+//! (W weights rotation by [`IkConfig::rotation_weight_m`]² so both terms are in metres; μ is a small
+//! Levenberg term, [`IkConfig::null_space_damping`], that keeps the solution near the warm start at
+//! singularities), clamps `q + Δq`
 //! into the joint limits and accepts the step only if the weighted error drops (λ ÷ 3), otherwise λ × 4.
 //! When an attempt stalls or runs out of iterations a restart draws a new start uniformly inside the
 //! limits from a ChaCha8 stream seeded by [`IkConfig::seed`], so results are deterministic.
@@ -30,6 +32,9 @@ pub struct IkConfig {
     pub rotation_weight_m: f64,
     /// Initial LM damping.
     pub initial_lambda: f64,
+    /// Relative Levenberg damping (μ = this × mean diagonal of JᵀWJ) of the warm-started attempt, which
+    /// keeps its steps out of the near-null space at singularities (restarts use μ = 1e-9).
+    pub null_space_damping: f64,
     /// Seed of the restart stream.
     pub seed: u64,
 }
@@ -43,6 +48,7 @@ impl Default for IkConfig {
             restarts: 30,
             rotation_weight_m: 0.2,
             initial_lambda: 1e-3,
+            null_space_damping: 1e-4,
             seed: 0x7a1_4a9d5,
         }
     }
@@ -120,6 +126,10 @@ pub fn solve_tcp(arm: &ArmModel, base_from_tcp: &Pose, warm_start: &Joints, conf
             let g = jtw * e;
             // Active set: a joint sitting on a limit whose step would push it further out is frozen and
             // the step re-solved without it, so the other joints can still slide along the boundary.
+            // Levenberg term μ·I on top of Marquardt's λ·diag: near singularities (q5 ≈ 0 aligns J4 and J6)
+            // it keeps the step out of the near-null space, so the solution stays next to the warm start.
+            let damping = if attempt == 0 { config.null_space_damping } else { 0.0 };
+            let mu = damping * jtj.trace() / DOF as f64 + 1e-9;
             let mut frozen = [false; DOF];
             let mut dq = Vector6::zeros();
             let mut solved = false;
@@ -127,7 +137,7 @@ pub fn solve_tcp(arm: &ArmModel, base_from_tcp: &Pose, warm_start: &Joints, conf
                 let mut a = jtj;
                 let mut rhs = g;
                 for i in 0..DOF {
-                    a[(i, i)] += lambda * jtj[(i, i)] + 1e-9;
+                    a[(i, i)] += lambda * jtj[(i, i)] + mu;
                     if frozen[i] {
                         for k in 0..DOF {
                             a[(i, k)] = 0.0;

@@ -392,6 +392,10 @@ pub const DEFAULT_TCP_OFFSET_M: f64 = 0.1358;
 /// A rest/home configuration inside the limits (Menagerie's `home` keyframe), a good IK warm start.
 pub const HOME: Joints = [0.0, 1.57, -1.3485, 0.0, 0.0, 0.0];
 
+/// A ready pose away from the wrist singularity (J5 = 0.5 rad instead of HOME's 0, where J4 and J6
+/// align): where the simulated arm starts and the demo replay is centred.
+pub const READY: Joints = [0.0, 1.57, -1.3485, 0.0, 0.5, 0.0];
+
 /// An arm: the `base_link → link6` chain, an optional gripper and a TCP offset.
 #[derive(Debug, Clone)]
 pub struct ArmModel {

@@ -38,7 +38,7 @@ pub struct SimConfig {
     pub fast_period: Duration,
     /// Period of the 0x26x feedback.
     pub slow_period: Duration,
-    /// Initial joints (rad).
+    /// Initial joints (rad); default [`crate::kinematics::READY`].
     pub initial_joints: Joints,
 }
 
@@ -51,7 +51,7 @@ impl Default for SimConfig {
             gripper_speed_m_s: 0.1,
             fast_period: Duration::from_millis(5),
             slow_period: Duration::from_millis(25),
-            initial_joints: crate::kinematics::HOME,
+            initial_joints: crate::kinematics::READY,
         }
     }
 }
