@@ -2,6 +2,8 @@
 //!
 //! * Decoding: PNG/JPEG files ([`load_image`]) or the encoded bytes of LeRobot `image` columns
 //!   ([`decode_image`]); always converted to RGB8.
+//! * Undistortion (optional, first): trihands-geometry's [`PreparedRemap`] into the target (extent-matched)
+//!   pinhole ([`ImagePipeline::with_remap`]).
 //! * Geometry: a square crop (the largest centred square, or with augmentation a random square covering
 //!   `crop_scale` of the short side at a random position), resized to `size × size` (default 224) with a
 //!   triangle (bilinear, anti-aliased) filter.
@@ -19,6 +21,7 @@ use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use trihands_geometry::undistort::PreparedRemap;
 
 use crate::error::{DatasetError, Result};
 
@@ -151,6 +154,19 @@ impl ImagePipeline {
         self
     }
 
+    /// Adds trihands-geometry's undistortion (a [`PreparedRemap`] from the raw camera into the target
+    /// pinhole, e.g. the extent-matched one) as the first step. The remap samples 4 taps per output pixel, so
+    /// for speed choose a target pinhole close to the model input (e.g. ~256 px on the short side) rather
+    /// than remapping at full resolution and resizing.
+    pub fn with_remap(self, remap: PreparedRemap) -> Self {
+        let remap = std::sync::Arc::new(remap);
+        self.with_undistortion(std::sync::Arc::new(move |img: &RgbImage| {
+            remap
+                .apply(img)
+                .map_err(|e| DatasetError::Image { source_name: "undistortion".into(), message: e.to_string() })
+        }))
+    }
+
     /// The settings.
     pub fn config(&self) -> &ImageConfig {
         &self.config
@@ -263,6 +279,30 @@ mod tests {
         assert!(ImagePipeline::new(ImageConfig { size: 0, augment: None }).is_err());
         let bad = Augment { crop_scale: (0.0, 1.0), ..Augment::default() };
         assert!(ImagePipeline::new(ImageConfig { size: 8, augment: Some(bad) }).is_err());
+    }
+
+    #[test]
+    fn undistortion_step_runs_first() {
+        use trihands_geometry::camera::{ImageSize, Pinhole};
+        use trihands_geometry::undistort::{Interpolation, RemapTable};
+        let src = gradient(120, 90);
+        // Pinhole → same pinhole is the identity map; a half-size target with half the focal length is a
+        // 2× downscale of the same view.
+        let same = Pinhole::centered(100.0, 100.0, ImageSize::new(120, 90)).unwrap();
+        let half = Pinhole::centered(50.0, 50.0, ImageSize::new(60, 45)).unwrap();
+        let id = RemapTable::build(&same, &same, &nalgebra::Rotation3::identity())
+            .prepare(ImageSize::new(120, 90), Interpolation::Bilinear);
+        let down = RemapTable::build(&same, &half, &nalgebra::Rotation3::identity())
+            .prepare(ImageSize::new(120, 90), Interpolation::Bilinear);
+        let cfg = ImageConfig { size: 45, augment: None };
+        let plain = ImagePipeline::new(cfg).unwrap();
+        let with_id = ImagePipeline::new(cfg).unwrap().with_remap(id);
+        assert_eq!(with_id.process(&src, None).unwrap(), plain.process(&src, None).unwrap());
+        let with_down = ImagePipeline::new(cfg).unwrap().with_remap(down);
+        let out = with_down.process(&src, None).unwrap();
+        assert_eq!(out.dimensions(), (45, 45));
+        // Wrong source size is a typed error, not a panic.
+        assert!(matches!(with_down.process(&gradient(10, 10), None), Err(DatasetError::Image { .. })));
     }
 
     #[test]

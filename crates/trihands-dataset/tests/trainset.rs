@@ -112,3 +112,14 @@ fn lerobot_tiny_robot_import() {
     assert!(back.dataset.frames.columns.contains_key("observation.images.wrist"));
     assert!(back.dataset.frames.columns.contains_key(keys::CHUNK_PAD));
 }
+
+#[test]
+fn committed_trihands_fixture_is_current() {
+    let fixtures = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/dataset"));
+    let src = LeRobotDataset::open(&fixtures.join("lerobot-tiny")).unwrap();
+    let import = RobotImportConfig { carry: vec!["observation.images.wrist".into()], ..RobotImportConfig::default() };
+    let fresh = import_robot(&src, &import, &BuildConfig::default()).unwrap();
+    let committed = TrainSet::open(&fixtures.join("trihands-robot-tiny")).unwrap();
+    assert_eq!(committed.dataset.frames, fresh.dataset.frames);
+    assert_eq!(committed.meta.config, fresh.meta.config);
+}
