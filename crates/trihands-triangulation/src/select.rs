@@ -1,0 +1,517 @@
+//! Per-frame, per-hand triangulation with the paper's camera-subset selection (Algorithm 1, stage 3).
+//!
+//! For every subset of the cameras that contains the ego camera and has at least `min_cameras` cameras,
+//! each joint is triangulated by DLT (on undistorted normalised coordinates, [`crate::dlt`]) from the
+//! subset's cameras that observe it, and reprojected through the full camera models. A subset is
+//! *valid* when at least `min_joint_fraction` (95 %) of the joints meet the per-camera threshold
+//! τ_c = `threshold_fraction`·max(H_c, W_c) (0.01). The largest valid subset wins; its joints are refined
+//! with the Huber loss ([`crate::refine`]). See the crate docs for how every open point is settled.
+
+use nalgebra::{Matrix3x4, Point3, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
+use trihands_geometry::{AnyCamera, CameraModel, Pose};
+
+use crate::dlt::{DltSolver, NormalTerm, triangulate_normal};
+use crate::error::{Result, TriangulationError};
+use crate::joints::NUM_JOINTS;
+use crate::refine::{HuberOptions, PixelView, refine_point};
+
+/// Most cameras a rig may have (subsets are enumerated as bit masks: 2^(C−1) of them).
+pub const MAX_CAMERAS: usize = 16;
+
+/// 2-D keypoints of one hand in one camera (raw pixels); `None` for a missed or rejected detection.
+pub type HandKeypoints = [Option<Vector2<f64>>; NUM_JOINTS];
+
+/// A hand seen by no camera.
+pub const NO_KEYPOINTS: HandKeypoints = [None; NUM_JOINTS];
+
+/// How the "≥ 95 % of joints under the threshold" rule counts (cameras.md §6.5, first open point).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InlierCounting {
+    /// A joint passes when its reprojection error is under τ_c in *every* subset camera that observes it;
+    /// ≥ 95 % of the joints must pass (default).
+    #[default]
+    PerJoint,
+    /// Every camera of the subset must have ≥ 95 % of the joints it observes under its τ_c.
+    PerCamera,
+    /// ≥ 95 % of all (camera, joint) observations of the subset must be under τ_c.
+    Pooled,
+}
+
+/// How subsets of equal size are ranked (cameras.md §6.5, last open point).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TieBreak {
+    /// The lowest mean pixel reprojection error over the subset's observations (default); remaining ties go
+    /// to the smaller camera-index bit mask.
+    #[default]
+    LowestMeanError,
+    /// The first valid subset in bit-mask order.
+    FirstInOrder,
+}
+
+/// How the subsets are searched. Both give the same answer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SubsetSearch {
+    /// Largest subsets first; stop after the first size that has a valid subset (default).
+    #[default]
+    LargestFirst,
+    /// Evaluate all 2^(C−1) − 1 subsets (for benchmarking the worst case).
+    Exhaustive,
+}
+
+/// Parameters of the per-hand triangulation.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SelectionConfig {
+    /// τ_c = `threshold_fraction`·max(H_c, W_c), in raw pixels of camera c (default 0.01).
+    pub threshold_fraction: f64,
+    /// Fraction of joints that must meet the threshold (default 0.95: 20 of 21).
+    pub min_joint_fraction: f64,
+    /// How the fraction is counted.
+    pub counting: InlierCounting,
+    /// Whether a joint the subset cannot triangulate (< 2 observing cameras) counts as a failure
+    /// (default true: the denominator is always all 21 joints).
+    pub untriangulable_joint_fails: bool,
+    /// Fewest cameras in a subset, the ego camera included (default 2).
+    pub min_cameras: usize,
+    /// A camera takes part only if it observes at least this many joints of the hand (default 1).
+    pub min_camera_joints: usize,
+    /// Ranking of equally large valid subsets.
+    pub tie_break: TieBreak,
+    /// Search order.
+    pub search: SubsetSearch,
+    /// Keep joints that failed the threshold in the chosen subset (default false: they are output as missing).
+    pub keep_failed_joints: bool,
+    /// Run the Huber refinement on the chosen subset (default true).
+    pub refine: bool,
+    /// Huber options (δ = 2 px by default).
+    pub huber: HuberOptions,
+    /// DLT solver.
+    pub dlt: DltSolver,
+}
+
+impl Default for SelectionConfig {
+    fn default() -> Self {
+        Self {
+            threshold_fraction: 0.01,
+            min_joint_fraction: 0.95,
+            counting: InlierCounting::PerJoint,
+            untriangulable_joint_fails: true,
+            min_cameras: 2,
+            min_camera_joints: 1,
+            tie_break: TieBreak::LowestMeanError,
+            search: SubsetSearch::LargestFirst,
+            keep_failed_joints: false,
+            refine: true,
+            huber: HuberOptions::default(),
+            dlt: DltSolver::InverseIteration,
+        }
+    }
+}
+
+impl SelectionConfig {
+    /// Checks that every value is in range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(TriangulationError::InvalidConfig(m));
+        if !(self.threshold_fraction > 0.0 && self.threshold_fraction.is_finite()) {
+            return bad(format!("threshold_fraction must be > 0, got {}", self.threshold_fraction));
+        }
+        if !(self.min_joint_fraction > 0.0 && self.min_joint_fraction <= 1.0) {
+            return bad(format!("min_joint_fraction must be in (0, 1], got {}", self.min_joint_fraction));
+        }
+        if self.min_cameras < 2 {
+            return bad(format!("min_cameras must be ≥ 2, got {}", self.min_cameras));
+        }
+        if !(self.huber.delta_px > 0.0 && self.huber.delta_px.is_finite()) {
+            return bad(format!("huber.delta_px must be > 0, got {}", self.huber.delta_px));
+        }
+        Ok(())
+    }
+}
+
+/// One camera of a frame: its model and, if known for this frame, its world → camera pose.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameCamera<'a> {
+    /// The camera model.
+    pub camera: &'a AnyCamera,
+    /// World → camera at this frame (`None`: no pose, so the camera cannot be used).
+    pub camera_from_world: Option<Pose>,
+}
+
+/// Why a hand was not triangulated in a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DropReason {
+    /// The frame has no record for this hand at all.
+    NotAnnotated,
+    /// The ego camera's pose is unknown at this frame.
+    EgoPoseMissing,
+    /// The ego camera does not observe the hand (every subset must contain it).
+    EgoNotObserved,
+    /// Fewer than `min_cameras` cameras observe the hand.
+    TooFewCameras,
+    /// No subset meets the reprojection rule.
+    NoValidSubset,
+}
+
+impl DropReason {
+    /// Every reason, in summary order.
+    pub const ALL: [DropReason; 5] = [
+        DropReason::NotAnnotated,
+        DropReason::EgoPoseMissing,
+        DropReason::EgoNotObserved,
+        DropReason::TooFewCameras,
+        DropReason::NoValidSubset,
+    ];
+
+    /// The snake_case name used in outputs.
+    pub fn name(self) -> &'static str {
+        match self {
+            DropReason::NotAnnotated => "not_annotated",
+            DropReason::EgoPoseMissing => "ego_pose_missing",
+            DropReason::EgoNotObserved => "ego_not_observed",
+            DropReason::TooFewCameras => "too_few_cameras",
+            DropReason::NoValidSubset => "no_valid_subset",
+        }
+    }
+}
+
+/// A triangulated hand.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HandEstimate {
+    /// Joints in the world frame; `None` where a joint could not be triangulated or failed the threshold
+    /// (unless `keep_failed_joints`).
+    pub joints: [Option<Vector3<f64>>; NUM_JOINTS],
+    /// The chosen subset as a bit mask over the frame's camera indices.
+    pub subset: u32,
+    /// Mean pixel reprojection error of the output joints, per camera of the frame (NaN outside the subset or
+    /// where the camera observes no output joint).
+    pub reprojection_px: Vec<f64>,
+    /// Joints that met the threshold in the chosen subset.
+    pub inlier_joints: usize,
+    /// Sum over joints of the Huber cost at the DLT start.
+    pub dlt_cost: f64,
+    /// Sum over joints of the Huber cost after refinement (≤ `dlt_cost`).
+    pub refined_cost: f64,
+    /// Subsets evaluated.
+    pub subsets_evaluated: usize,
+}
+
+impl HandEstimate {
+    /// Number of cameras in the chosen subset.
+    pub fn num_cameras(&self) -> usize {
+        self.subset.count_ones() as usize
+    }
+}
+
+/// Result for one hand in one frame.
+#[allow(clippy::large_enum_variant)] // Estimated is the common case; boxing it would cost an allocation per hand.
+#[derive(Clone, Debug, PartialEq)]
+pub enum HandOutcome {
+    /// Triangulated.
+    Estimated(HandEstimate),
+    /// Dropped, with the reason.
+    Dropped(DropReason),
+}
+
+struct PreparedCamera<'a> {
+    index: usize,
+    camera: &'a AnyCamera,
+    pose: Pose,
+    projection: Matrix3x4<f64>,
+    threshold: f64,
+    pixels: [Option<Vector2<f64>>; NUM_JOINTS],
+    terms: [Option<NormalTerm>; NUM_JOINTS],
+}
+
+struct Candidate {
+    mask: u32,
+    valid: bool,
+    mean_error: f64,
+    points: [Option<Vector3<f64>>; NUM_JOINTS],
+    pass: [bool; NUM_JOINTS],
+}
+
+#[allow(clippy::needless_range_loop)] // several per-joint arrays are indexed together
+fn prepare<'a>(
+    index: usize,
+    fc: &FrameCamera<'a>,
+    keypoints: &HandKeypoints,
+    cfg: &SelectionConfig,
+) -> Option<PreparedCamera<'a>> {
+    let pose = fc.camera_from_world?;
+    let m = pose.to_homogeneous();
+    let projection: Matrix3x4<f64> = m.fixed_view::<3, 4>(0, 0).into_owned();
+    let mut pixels = [None; NUM_JOINTS];
+    let mut terms = [None; NUM_JOINTS];
+    let mut count = 0;
+    for j in 0..NUM_JOINTS {
+        let Some(px) = keypoints[j].filter(|p| p.x.is_finite() && p.y.is_finite()) else { continue };
+        let Some(n) = fc.camera.normalized(&px) else { continue };
+        pixels[j] = Some(px);
+        terms[j] = Some(NormalTerm::new(&projection, &n));
+        count += 1;
+    }
+    if count < cfg.min_camera_joints.max(1) {
+        return None;
+    }
+    let threshold = cfg.threshold_fraction * f64::from(fc.camera.image_size().max_side());
+    Some(PreparedCamera { index, camera: fc.camera, pose, projection, threshold, pixels, terms })
+}
+
+fn required(fraction: f64, n: usize) -> usize {
+    ((fraction * n as f64) - 1e-9).ceil().max(0.0) as usize
+}
+
+#[allow(clippy::needless_range_loop)]
+fn evaluate(cams: &[PreparedCamera<'_>], mask: u32, cfg: &SelectionConfig) -> Candidate {
+    let mut points = [None; NUM_JOINTS];
+    let mut pass = [false; NUM_JOINTS];
+    let mut joint_pass = 0usize;
+    let mut joint_den = 0usize;
+    let mut obs_pass = 0usize;
+    let mut obs_den = 0usize;
+    let mut cam_pass = [0usize; MAX_CAMERAS];
+    let mut cam_den = [0usize; MAX_CAMERAS];
+    let mut err_sum = 0.0;
+    let mut err_n = 0usize;
+    let members = || (0..cams.len()).filter(move |&k| mask & (1 << k) != 0);
+    for j in 0..NUM_JOINTS {
+        let mut m = nalgebra::Matrix4::zeros();
+        let mut n = 0;
+        for k in members() {
+            if let Some(t) = &cams[k].terms[j] {
+                m += t.0;
+                n += 1;
+            }
+        }
+        let point = if n >= 2 { triangulate_normal(&m, cfg.dlt) } else { None };
+        let Some(x) = point else {
+            if cfg.untriangulable_joint_fails || n >= 2 {
+                joint_den += 1;
+                for k in members() {
+                    if cams[k].pixels[j].is_some() {
+                        cam_den[k] += 1;
+                        obs_den += 1;
+                    }
+                }
+            }
+            continue;
+        };
+        points[j] = Some(x);
+        joint_den += 1;
+        let mut all_ok = true;
+        for k in members() {
+            let c = &cams[k];
+            let Some(obs) = c.pixels[j] else { continue };
+            let pc = c.projection * x.push(1.0);
+            let err = c.camera.project(&pc).map_or(f64::INFINITY, |px| (px - obs).norm());
+            let ok = err <= c.threshold;
+            all_ok &= ok;
+            cam_den[k] += 1;
+            obs_den += 1;
+            if ok {
+                cam_pass[k] += 1;
+                obs_pass += 1;
+            }
+            if err.is_finite() {
+                err_sum += err;
+                err_n += 1;
+            } else {
+                err_sum += 1e6;
+                err_n += 1;
+            }
+        }
+        pass[j] = all_ok;
+        joint_pass += usize::from(all_ok);
+    }
+    let f = cfg.min_joint_fraction;
+    let valid = match cfg.counting {
+        InlierCounting::PerJoint => joint_den > 0 && joint_pass >= required(f, joint_den),
+        InlierCounting::Pooled => obs_den > 0 && obs_pass >= required(f, obs_den),
+        InlierCounting::PerCamera => members().all(|k| cam_den[k] > 0 && cam_pass[k] >= required(f, cam_den[k])),
+    };
+    let mean_error = if err_n > 0 { err_sum / err_n as f64 } else { f64::INFINITY };
+    Candidate { mask, valid, mean_error, points, pass }
+}
+
+fn better(a: &Candidate, b: &Candidate, tie: TieBreak) -> bool {
+    let (sa, sb) = (a.mask.count_ones(), b.mask.count_ones());
+    if sa != sb {
+        return sa > sb;
+    }
+    match tie {
+        TieBreak::LowestMeanError => a.mean_error < b.mean_error || (a.mean_error == b.mean_error && a.mask < b.mask),
+        TieBreak::FirstInOrder => a.mask < b.mask,
+    }
+}
+
+/// Triangulates one hand in one frame. `cameras[ego]` is the ego camera; `keypoints[c]` are the hand's
+/// 2-D keypoints in camera `c` (same length as `cameras`).
+pub fn triangulate_hand(
+    cameras: &[FrameCamera<'_>],
+    ego: usize,
+    keypoints: &[HandKeypoints],
+    cfg: &SelectionConfig,
+) -> Result<HandOutcome> {
+    if cameras.len() != keypoints.len() {
+        return Err(TriangulationError::InvalidInput(format!(
+            "{} cameras but keypoints for {}",
+            cameras.len(),
+            keypoints.len()
+        )));
+    }
+    if cameras.len() > MAX_CAMERAS || ego >= cameras.len() {
+        return Err(TriangulationError::InvalidInput(format!(
+            "rig of {} cameras (at most {MAX_CAMERAS}) with ego index {ego}",
+            cameras.len()
+        )));
+    }
+    let Some(ego_fc) = cameras.get(ego) else {
+        return Err(TriangulationError::InvalidInput(format!("no ego camera {ego}")));
+    };
+    if ego_fc.camera_from_world.is_none() {
+        return Ok(HandOutcome::Dropped(DropReason::EgoPoseMissing));
+    }
+    // Prepared cameras, the ego camera first (bit 0 of the local masks).
+    let mut prepared: Vec<PreparedCamera<'_>> = Vec::with_capacity(cameras.len());
+    let Some(ego_cam) = prepare(ego, ego_fc, &keypoints[ego], cfg) else {
+        return Ok(HandOutcome::Dropped(DropReason::EgoNotObserved));
+    };
+    prepared.push(ego_cam);
+    for (i, (fc, kp)) in cameras.iter().zip(keypoints).enumerate() {
+        if i != ego
+            && let Some(p) = prepare(i, fc, kp, cfg)
+        {
+            prepared.push(p);
+        }
+    }
+    let n = prepared.len();
+    if n < cfg.min_cameras {
+        return Ok(HandOutcome::Dropped(DropReason::TooFewCameras));
+    }
+    let mut best: Option<Candidate> = None;
+    let mut evaluated = 0;
+    'sizes: for size in (cfg.min_cameras..=n).rev() {
+        for rest in 0u32..(1 << (n - 1)) {
+            let mask = (rest << 1) | 1;
+            if mask.count_ones() as usize != size {
+                continue;
+            }
+            let cand = evaluate(&prepared, mask, cfg);
+            evaluated += 1;
+            if cand.valid && best.as_ref().is_none_or(|b| better(&cand, b, cfg.tie_break)) {
+                best = Some(cand);
+            }
+        }
+        if best.is_some() && cfg.search == SubsetSearch::LargestFirst {
+            break 'sizes;
+        }
+    }
+    let Some(best) = best else {
+        return Ok(HandOutcome::Dropped(DropReason::NoValidSubset));
+    };
+    Ok(HandOutcome::Estimated(finish(&prepared, cameras.len(), &best, evaluated, cfg)))
+}
+
+#[allow(clippy::needless_range_loop)]
+fn finish(
+    prepared: &[PreparedCamera<'_>],
+    num_cameras: usize,
+    best: &Candidate,
+    evaluated: usize,
+    cfg: &SelectionConfig,
+) -> HandEstimate {
+    let members: Vec<&PreparedCamera<'_>> =
+        (0..prepared.len()).filter(|&k| best.mask & (1 << k) != 0).filter_map(|k| prepared.get(k)).collect();
+    let mut joints = [None; NUM_JOINTS];
+    let (mut dlt_cost, mut refined_cost) = (0.0, 0.0);
+    let mut views: Vec<PixelView<'_>> = Vec::with_capacity(members.len());
+    for j in 0..NUM_JOINTS {
+        let Some(start) = best.points[j] else { continue };
+        if !best.pass[j] && !cfg.keep_failed_joints {
+            continue;
+        }
+        views.clear();
+        for c in &members {
+            if let Some(px) = c.pixels[j] {
+                views.push(PixelView { camera: c.camera, camera_from_world: &c.pose, pixel: px });
+            }
+        }
+        let point = if cfg.refine {
+            let r = refine_point(&views, &start, &cfg.huber);
+            if r.initial_cost.is_finite() {
+                dlt_cost += r.initial_cost;
+                refined_cost += r.final_cost;
+            }
+            r.point
+        } else {
+            let c = crate::refine::huber_cost(&views, &start, cfg.huber.delta_px);
+            if c.is_finite() {
+                dlt_cost += c;
+                refined_cost += c;
+            }
+            start
+        };
+        joints[j] = Some(point);
+    }
+    let mut reprojection_px = vec![f64::NAN; num_cameras];
+    let mut subset = 0u32;
+    for c in &members {
+        subset |= 1 << c.index;
+        let (mut s, mut k) = (0.0, 0usize);
+        for j in 0..NUM_JOINTS {
+            if let (Some(x), Some(obs)) = (joints[j], c.pixels[j]) {
+                let pc = c.pose * Point3::from(x);
+                if let Some(px) = c.camera.project(&pc.coords) {
+                    s += (px - obs).norm();
+                    k += 1;
+                }
+            }
+        }
+        if k > 0
+            && let Some(slot) = reprojection_px.get_mut(c.index)
+        {
+            *slot = s / k as f64;
+        }
+    }
+    HandEstimate {
+        joints,
+        subset,
+        reprojection_px,
+        inlier_joints: best.pass.iter().filter(|p| **p).count(),
+        dlt_cost,
+        refined_cost,
+        subsets_evaluated: evaluated,
+    }
+}
+
+/// All-camera DLT of one hand without selection or refinement (the baseline of acceptance 2): every camera
+/// with a pose and an observation of a joint takes part.
+pub fn triangulate_all_cameras(
+    cameras: &[FrameCamera<'_>],
+    keypoints: &[HandKeypoints],
+    solver: DltSolver,
+) -> [Option<Vector3<f64>>; NUM_JOINTS] {
+    let mut out = [None; NUM_JOINTS];
+    let cfg = SelectionConfig { min_camera_joints: 1, ..SelectionConfig::default() };
+    let prepared: Vec<_> =
+        cameras.iter().zip(keypoints).enumerate().filter_map(|(i, (fc, kp))| prepare(i, fc, kp, &cfg)).collect();
+    for (j, slot) in out.iter_mut().enumerate() {
+        let mut m = nalgebra::Matrix4::zeros();
+        let mut n = 0;
+        for c in &prepared {
+            if let Some(t) = &c.terms[j] {
+                m += t.0;
+                n += 1;
+            }
+        }
+        if n >= 2 {
+            *slot = triangulate_normal(&m, solver);
+        }
+    }
+    out
+}
