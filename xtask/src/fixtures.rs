@@ -1,4 +1,4 @@
-//! `cargo xtask fixtures --check`: re-runs every `fixtures/<area>/generate*.py` in a scratch copy of the
+//! `cargo xtask fixtures --check`: re-runs every `fixtures/**/gen*.py` in a scratch copy of the
 //! tree (so the committed files are never touched) and compares what it writes with the committed files —
 //! JSON numerically (relative 1e-9), everything else byte for byte. Areas whose Python packages are missing
 //! are reported as skipped, which is the normal case in CI (CI compares against the committed files in
@@ -15,19 +15,28 @@ pub(crate) fn run(root: &Path, args: &[String]) -> Result<()> {
         bail!("usage: cargo xtask fixtures --check");
     }
     let python = std::env::var("TRIHANDS_PYTHON").unwrap_or_else(|_| "python3".to_owned());
-    let mut areas: Vec<PathBuf> =
-        std::fs::read_dir(root.join("fixtures"))?.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect();
+    let mut areas = Vec::new();
+    let mut stack = vec![root.join("fixtures")];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir)?.flatten() {
+            let path = entry.path();
+            if path.is_dir() && !path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+                areas.push(path.clone());
+                stack.push(path);
+            }
+        }
+    }
     areas.sort();
     let mut failures = 0;
     for area in areas {
-        let name = area.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = area.strip_prefix(root.join("fixtures")).unwrap_or(&area).display().to_string();
         let mut generators: Vec<PathBuf> = std::fs::read_dir(&area)?
             .flatten()
             .map(|e| e.path())
             .filter(|p| {
                 p.file_name().is_some_and(|n| {
                     let n = n.to_string_lossy();
-                    n.starts_with("generate") && n.ends_with(".py")
+                    n.starts_with("gen") && n.ends_with(".py")
                 })
             })
             .collect();
@@ -67,8 +76,7 @@ fn check_generator(root: &Path, area: &Path, generator: &Path, python: &str) -> 
     // generators that resolve `<repo>/../shared` keep working.
     let scratch = tempfile::tempdir()?;
     let repo = scratch.path().join("repo");
-    let area_name = area.file_name().context("area without name")?;
-    let copy = repo.join("fixtures").join(area_name);
+    let copy = repo.join(area.strip_prefix(root).context("fixture folder outside the repository")?);
     copy_dir(area, &copy)?;
     if let Some(shared) = root.parent().map(|p| p.join("shared")).filter(|p| p.exists()) {
         symlink_dir(&shared, &scratch.path().join("shared"))?;

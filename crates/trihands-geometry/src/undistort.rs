@@ -138,14 +138,7 @@ impl RemapTable {
 
     /// Precomputes integer taps and weights for a source image of `source_size`.
     pub fn prepare(&self, source_size: ImageSize, interpolation: Interpolation) -> PreparedRemap {
-        let (sw, sh) = (i64::from(source_size.width), i64::from(source_size.height));
-        let taps = self
-            .map_x
-            .par_iter()
-            .zip(self.map_y.par_iter())
-            .map(|(&x, &y)| Tap::new(x, y, sw, sh, interpolation))
-            .collect();
-        PreparedRemap { size: self.size, source_size, interpolation, taps }
+        PreparedRemap::new(self, source_size, interpolation)
     }
 
     /// Prepares and applies in one call (prefer [`prepare`](Self::prepare) once per camera for video).
@@ -154,74 +147,78 @@ impl RemapTable {
     }
 }
 
-/// One destination pixel's sampling recipe.
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Tap {
-    /// Top-left (or nearest) source column and row; `i32::MIN` when the pixel takes the border value.
-    x0: i32,
-    y0: i32,
-    /// Fractional weights: 1/32 steps for OpenCvLinear, 1/2¹⁶ steps (as u16 fractions) for Bilinear.
-    ax: u16,
-    ay: u16,
-    /// All four taps lie inside the source.
-    interior: bool,
-}
+/// Offset sentinel: no tap lies inside the source, the pixel takes the border value.
+const OFFSET_BORDER: u32 = u32::MAX;
+/// Offset sentinel: some taps lie outside the source; the pixel is computed by the rim pass.
+const OFFSET_RIM: u32 = u32::MAX - 1;
 
-const BORDER: i32 = i32::MIN;
-
-impl Tap {
-    fn new(x: f32, y: f32, sw: i64, sh: i64, interpolation: Interpolation) -> Self {
-        let outside = Self { x0: BORDER, y0: BORDER, ax: 0, ay: 0, interior: false };
-        if !x.is_finite() || !y.is_finite() {
-            return outside;
-        }
-        let (x0, y0, ax, ay) = match interpolation {
-            Interpolation::OpenCvLinear => {
-                // cvRound of the float product (exact: ×32), round half to even.
-                let ix = f64::from(x * 32.0).round_ties_even();
-                let iy = f64::from(y * 32.0).round_ties_even();
-                if ix.abs() > 1e9 || iy.abs() > 1e9 {
-                    return outside;
-                }
-                let (ix, iy) = (ix as i64, iy as i64);
-                (ix >> 5, iy >> 5, (ix & 31) as u16, (iy & 31) as u16)
-            }
-            Interpolation::Bilinear => {
-                let (fx, fy) = (f64::from(x).floor(), f64::from(y).floor());
-                if fx.abs() > 1e9 || fy.abs() > 1e9 {
-                    return outside;
-                }
-                let ax = ((f64::from(x) - fx) * 65536.0).round().min(65535.0) as u16;
-                let ay = ((f64::from(y) - fy) * 65536.0).round().min(65535.0) as u16;
-                (fx as i64, fy as i64, ax, ay)
-            }
-            Interpolation::Nearest => {
-                let (rx, ry) = (f64::from(x).round_ties_even(), f64::from(y).round_ties_even());
-                if rx < 0.0 || ry < 0.0 || rx >= sw as f64 || ry >= sh as f64 {
-                    return outside;
-                }
-                return Self { x0: rx as i32, y0: ry as i32, ax: 0, ay: 0, interior: true };
-            }
-        };
-        // Pixels entirely outside (no tap inside) take the border value.
-        if x0 < -1 || y0 < -1 || x0 >= sw || y0 >= sh {
-            return outside;
-        }
-        let interior = x0 >= 0 && y0 >= 0 && x0 + 1 < sw && y0 + 1 < sh;
-        Self { x0: x0 as i32, y0: y0 as i32, ax, ay, interior }
-    }
+/// A destination pixel near the source edge: its top-left tap and fractions.
+#[derive(Clone, Copy, Debug)]
+struct RimTap {
+    index: usize,
+    x0: i64,
+    y0: i64,
+    fraction: u32,
 }
 
 /// A remap table turned into integer taps for one source size and interpolation.
+///
+/// Layout (6–8 bytes per destination pixel, structure of arrays): the byte offset of the top-left (or
+/// nearest) tap for pixels whose taps all lie inside the source, or a sentinel; the packed fractions; and a
+/// separate list of rim pixels, which read the border value for taps outside. The interior pass does two
+/// bounds-checked slice reads per pixel and no per-pixel branching on the interpolation.
 #[derive(Clone, Debug)]
 pub struct PreparedRemap {
     size: ImageSize,
     source_size: ImageSize,
     interpolation: Interpolation,
-    taps: Vec<Tap>,
+    offsets: Vec<u32>,
+    /// OpenCvLinear: `(a_y << 5) | a_x` in 1/32 px; Bilinear: `(a_y << 16) | a_x` in 1/65536 px.
+    fractions: Vec<u32>,
+    rim: Vec<RimTap>,
+}
+
+/// OpenCV's INTER_LINEAR weights for fractions (aₓ, a_y) in 1/32 px, scaled to sum to 2¹⁰. OpenCV scales
+/// them to 2¹⁵ and rounds with (Σ + 2¹⁴) >> 15; since 32·Σ' + 2¹⁴ = 32·(Σ' + 2⁹), (Σ' + 2⁹) >> 10 is the
+/// same integer.
+fn opencv_weight(fraction: u32) -> [u32; 4] {
+    let (ax, ay) = (fraction & 31, (fraction >> 5) & 31);
+    [(32 - ax) * (32 - ay), ax * (32 - ay), (32 - ax) * ay, ax * ay]
+}
+
+fn opencv_weight_table() -> Vec<[u32; 4]> {
+    (0..1024).map(opencv_weight).collect()
 }
 
 impl PreparedRemap {
+    fn new(table: &RemapTable, source_size: ImageSize, interpolation: Interpolation) -> Self {
+        let (sw, sh) = (i64::from(source_size.width), i64::from(source_size.height));
+        let n = table.map_x.len();
+        let mut offsets = vec![OFFSET_BORDER; n];
+        let mut fractions = vec![0u32; n];
+        let mut rim = Vec::new();
+        for (index, (&x, &y)) in table.map_x.iter().zip(&table.map_y).enumerate() {
+            let Some((x0, y0, fraction)) = quantise(x, y, interpolation) else { continue };
+            let taps_right_down = i64::from(interpolation != Interpolation::Nearest);
+            if x0 < -taps_right_down || y0 < -taps_right_down || x0 >= sw || y0 >= sh {
+                continue;
+            }
+            let interior = x0 >= 0 && y0 >= 0 && x0 + taps_right_down < sw && y0 + taps_right_down < sh;
+            let offset = u32::try_from((y0 * sw + x0) * 3).ok().filter(|o| *o < OFFSET_RIM);
+            match (interior, offset) {
+                (true, Some(offset)) => {
+                    offsets[index] = offset;
+                    fractions[index] = fraction;
+                }
+                _ => {
+                    offsets[index] = OFFSET_RIM;
+                    rim.push(RimTap { index, x0, y0, fraction });
+                }
+            }
+        }
+        Self { size: table.size, source_size, interpolation, offsets, fractions, rim }
+    }
+
     /// Destination size.
     pub fn size(&self) -> ImageSize {
         self.size
@@ -255,77 +252,142 @@ impl PreparedRemap {
             )));
         }
         let src: &[u8] = source.as_raw();
-        let sw = self.source_size.width as usize;
-        let (sw_i, sh_i) = (self.source_size.width as i32, self.source_size.height as i32);
-        let row_len = self.size.width as usize * 3;
-        let width = self.size.width as usize;
-        let interpolation = self.interpolation;
         let dst: &mut [u8] = destination;
-        dst.par_chunks_mut(row_len).zip(self.taps.par_chunks(width)).for_each(|(out_row, taps)| {
-            for (out, tap) in out_row.chunks_exact_mut(3).zip(taps) {
-                if tap.x0 == BORDER {
-                    out.copy_from_slice(&[0, 0, 0]);
-                    continue;
-                }
-                match interpolation {
-                    Interpolation::Nearest => {
-                        let o = (tap.y0 as usize * sw + tap.x0 as usize) * 3;
-                        out.copy_from_slice(&src[o..o + 3]);
-                    }
-                    Interpolation::OpenCvLinear => {
-                        let (ax, ay) = (u32::from(tap.ax), u32::from(tap.ay));
-                        let w = [(32 - ax) * (32 - ay) * 32, ax * (32 - ay) * 32, (32 - ax) * ay * 32, ax * ay * 32];
-                        let px = gather(src, sw, sw_i, sh_i, tap);
+        let stride = self.source_size.width as usize * 3;
+        let width = self.size.width as usize;
+        let rows =
+            dst.par_chunks_mut(width * 3).zip(self.offsets.par_chunks(width)).zip(self.fractions.par_chunks(width));
+        match self.interpolation {
+            Interpolation::OpenCvLinear => {
+                let lut = opencv_weight_table();
+                rows.for_each(|((row, offsets), fractions)| {
+                    for ((out, &o), &f) in row.chunks_exact_mut(3).zip(offsets).zip(fractions) {
+                        let o = o as usize; // the sentinels lie past the end: both reads fail
+                        let Some((top, bottom)) = src.get(o..o + 6).zip(src.get(o + stride..o + stride + 6)) else {
+                            out.fill(0);
+                            continue;
+                        };
+                        let w = lut[(f & 1023) as usize];
                         for c in 0..3 {
-                            let acc = w[0] * u32::from(px[0][c])
-                                + w[1] * u32::from(px[1][c])
-                                + w[2] * u32::from(px[2][c])
-                                + w[3] * u32::from(px[3][c]);
-                            out[c] = ((acc + (1 << 14)) >> 15) as u8;
+                            let acc = w[0] * u32::from(top[c])
+                                + w[1] * u32::from(top[c + 3])
+                                + w[2] * u32::from(bottom[c])
+                                + w[3] * u32::from(bottom[c + 3]);
+                            out[c] = ((acc + 512) >> 10) as u8;
                         }
+                    }
+                });
+            }
+            Interpolation::Bilinear => rows.for_each(|((row, offsets), fractions)| {
+                for ((out, &o), &f) in row.chunks_exact_mut(3).zip(offsets).zip(fractions) {
+                    let o = o as usize;
+                    let Some((top, bottom)) = src.get(o..o + 6).zip(src.get(o + stride..o + stride + 6)) else {
+                        out.fill(0);
+                        continue;
+                    };
+                    let w = bilinear_weight(f);
+                    for c in 0..3 {
+                        let acc = w[0] * u64::from(top[c])
+                            + w[1] * u64::from(top[c + 3])
+                            + w[2] * u64::from(bottom[c])
+                            + w[3] * u64::from(bottom[c + 3]);
+                        out[c] = ((acc + (1 << 31)) >> 32).min(255) as u8;
+                    }
+                }
+            }),
+            Interpolation::Nearest => rows.for_each(|((row, offsets), _)| {
+                for (out, &o) in row.chunks_exact_mut(3).zip(offsets) {
+                    let o = o as usize;
+                    match src.get(o..o + 3) {
+                        Some(px) => out.copy_from_slice(px),
+                        None => out.fill(0),
+                    }
+                }
+            }),
+        }
+        self.apply_rim(src, dst);
+        Ok(())
+    }
+
+    /// Pixels near the source edge: taps outside the source read the border value 0 (BORDER_CONSTANT).
+    fn apply_rim(&self, src: &[u8], dst: &mut [u8]) {
+        let (sw, sh) = (i64::from(self.source_size.width), i64::from(self.source_size.height));
+        let read = |x: i64, y: i64, c: usize| -> u64 {
+            if x < 0 || y < 0 || x >= sw || y >= sh {
+                return 0;
+            }
+            src.get(((y * sw + x) * 3) as usize + c).map_or(0, |&v| u64::from(v))
+        };
+        for tap in &self.rim {
+            let (x0, y0) = (tap.x0, tap.y0);
+            for c in 0..3 {
+                let value = match self.interpolation {
+                    Interpolation::Nearest => read(x0, y0, c),
+                    Interpolation::OpenCvLinear => {
+                        let w = opencv_weight(tap.fraction).map(u64::from);
+                        let acc = w[0] * read(x0, y0, c)
+                            + w[1] * read(x0 + 1, y0, c)
+                            + w[2] * read(x0, y0 + 1, c)
+                            + w[3] * read(x0 + 1, y0 + 1, c);
+                        (acc + 512) >> 10
                     }
                     Interpolation::Bilinear => {
-                        let (ax, ay) = (u64::from(tap.ax), u64::from(tap.ay));
-                        let s = 65536u64;
-                        let w = [(s - ax) * (s - ay), ax * (s - ay), (s - ax) * ay, ax * ay];
-                        let px = gather(src, sw, sw_i, sh_i, tap);
-                        for c in 0..3 {
-                            let acc = w[0] * u64::from(px[0][c])
-                                + w[1] * u64::from(px[1][c])
-                                + w[2] * u64::from(px[2][c])
-                                + w[3] * u64::from(px[3][c]);
-                            out[c] = ((acc + (1 << 31)) >> 32).min(255) as u8;
-                        }
+                        let w = bilinear_weight(tap.fraction);
+                        let acc = w[0] * read(x0, y0, c)
+                            + w[1] * read(x0 + 1, y0, c)
+                            + w[2] * read(x0, y0 + 1, c)
+                            + w[3] * read(x0 + 1, y0 + 1, c);
+                        ((acc + (1 << 31)) >> 32).min(255)
                     }
+                };
+                if let Some(out) = dst.get_mut(tap.index * 3 + c) {
+                    *out = value as u8;
                 }
             }
-        });
-        Ok(())
+        }
     }
 }
 
-/// The four taps (top-left, top-right, bottom-left, bottom-right) of a bilinear sample; taps outside the
-/// source read 0.
-#[inline]
-fn gather(src: &[u8], sw: usize, sw_i: i32, sh_i: i32, tap: &Tap) -> [[u8; 3]; 4] {
-    let read = |x: i32, y: i32| -> [u8; 3] {
-        if x < 0 || y < 0 || x >= sw_i || y >= sh_i {
-            return [0; 3];
+/// Float-bilinear weights from 16-bit fractions, summing to 2³².
+fn bilinear_weight(fraction: u32) -> [u64; 4] {
+    let (ax, ay) = (u64::from(fraction & 0xffff), u64::from(fraction >> 16));
+    let s = 65536u64;
+    [(s - ax) * (s - ay), ax * (s - ay), (s - ax) * ay, ax * ay]
+}
+
+/// The top-left (or nearest) tap and packed fractions of a map entry; `None` for invalid entries.
+fn quantise(x: f32, y: f32, interpolation: Interpolation) -> Option<(i64, i64, u32)> {
+    if !x.is_finite() || !y.is_finite() {
+        return None;
+    }
+    let far = |v: f64| v.abs() > 1e9;
+    match interpolation {
+        Interpolation::OpenCvLinear => {
+            // cvRound of the float product (exact: ×32), round half to even, as cv::remap converts float maps.
+            let ix = f64::from(x * 32.0).round_ties_even();
+            let iy = f64::from(y * 32.0).round_ties_even();
+            if far(ix) || far(iy) {
+                return None;
+            }
+            let (ix, iy) = (ix as i64, iy as i64);
+            Some((ix >> 5, iy >> 5, (((iy & 31) << 5) | (ix & 31)) as u32))
         }
-        let o = (y as usize * sw + x as usize) * 3;
-        [src[o], src[o + 1], src[o + 2]]
-    };
-    if tap.interior {
-        let o = (tap.y0 as usize * sw + tap.x0 as usize) * 3;
-        let o2 = o + sw * 3;
-        [
-            [src[o], src[o + 1], src[o + 2]],
-            [src[o + 3], src[o + 4], src[o + 5]],
-            [src[o2], src[o2 + 1], src[o2 + 2]],
-            [src[o2 + 3], src[o2 + 4], src[o2 + 5]],
-        ]
-    } else {
-        [read(tap.x0, tap.y0), read(tap.x0 + 1, tap.y0), read(tap.x0, tap.y0 + 1), read(tap.x0 + 1, tap.y0 + 1)]
+        Interpolation::Bilinear => {
+            let (fx, fy) = (f64::from(x).floor(), f64::from(y).floor());
+            if far(fx) || far(fy) {
+                return None;
+            }
+            let ax = ((f64::from(x) - fx) * 65536.0).round().min(65535.0) as u32;
+            let ay = ((f64::from(y) - fy) * 65536.0).round().min(65535.0) as u32;
+            Some((fx as i64, fy as i64, (ay << 16) | ax))
+        }
+        Interpolation::Nearest => {
+            let (rx, ry) = (f64::from(x).round_ties_even(), f64::from(y).round_ties_even());
+            if far(rx) || far(ry) {
+                return None;
+            }
+            Some((rx as i64, ry as i64, 0))
+        }
     }
 }
 

@@ -10,7 +10,7 @@ use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::kannala_brandt::MAX_ANGLE_BELOW_90;
-use super::polynomial::{first_fold, invert_radial, radial_map_with_jacobian};
+use super::polynomial::{first_fold, invert_radial, radial, radial_map_with_jacobian};
 use super::{CameraModel, ImageSize, at_most, is_positive, perspective_jacobian};
 use crate::error::{GeometryError, Result};
 
@@ -149,7 +149,24 @@ impl CameraModel for Fisheye624 {
     }
 
     fn project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
-        self.project_with_jacobian(p).map(|(px, _)| px)
+        // The same arithmetic as `project_with_jacobian`, without the Jacobian (undistortion maps project
+        // millions of points).
+        let angle = p.x.hypot(p.y).atan2(p.z);
+        if !at_most(angle, self.max_theta) || !is_positive(p.z) {
+            return None;
+        }
+        let (a, b) = (p.x / p.z, p.y / p.z);
+        let r = (a * a + b * b).sqrt();
+        let sigma = if r * r < 1e-16 { 1.0 } else { radial(&self.radial_coefficients(), r.atan()) / r };
+        let (xr, yr) = (sigma * a, sigma * b);
+        let pp = &self.params.params;
+        let (p0, p1, s0, s1, s2, s3) = (pp[9], pp[10], pp[11], pp[12], pp[13], pp[14]);
+        let rho2 = xr * xr + yr * yr;
+        let dot = 2.0 * (p0 * xr + p1 * yr);
+        let u = xr + dot * xr + rho2 * p0 + s0 * rho2 + s1 * rho2 * rho2;
+        let v = yr + dot * yr + rho2 * p1 + s2 * rho2 + s3 * rho2 * rho2;
+        let pixel = Vector2::new(pp[0] * u + pp[1], pp[0] * v + pp[2]);
+        self.within_valid_radius(&pixel).then_some(pixel)
     }
 
     fn project_with_jacobian(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
