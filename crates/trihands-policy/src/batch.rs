@@ -171,7 +171,7 @@ impl NormStats {
 
     /// Statistics of row-major `[N, d]` data.
     pub fn from_data(values: &[f32], d: usize) -> Result<Self> {
-        if d == 0 || values.is_empty() || values.len() % d != 0 {
+        if d == 0 || values.is_empty() || !values.len().is_multiple_of(d) {
             return Err(PolicyError::Shape(format!("{} values are not a non-empty [N, {d}] array", values.len())));
         }
         let n = (values.len() / d) as f64;
@@ -201,7 +201,7 @@ impl NormStats {
     /// `(x − mean) / std` over rows of `[N, d]`.
     pub fn normalize(&self, x: &[f32]) -> Result<Vec<f32>> {
         let d = self.dim();
-        if d == 0 || x.len() % d != 0 || self.std.len() != d {
+        if d == 0 || !x.len().is_multiple_of(d) || self.std.len() != d {
             return Err(PolicyError::Shape(format!("{} values do not fit stats of dim {d}", x.len())));
         }
         Ok(x.iter().enumerate().map(|(i, v)| (v - self.mean[i % d]) / self.std[i % d].max(Self::MIN_STD)).collect())
@@ -210,7 +210,7 @@ impl NormStats {
     /// Inverse of [`NormStats::normalize`].
     pub fn denormalize(&self, x: &[f32]) -> Result<Vec<f32>> {
         let d = self.dim();
-        if d == 0 || x.len() % d != 0 || self.std.len() != d {
+        if d == 0 || !x.len().is_multiple_of(d) || self.std.len() != d {
             return Err(PolicyError::Shape(format!("{} values do not fit stats of dim {d}", x.len())));
         }
         Ok(x.iter().enumerate().map(|(i, v)| v * self.std[i % d].max(Self::MIN_STD) + self.mean[i % d]).collect())

@@ -65,13 +65,16 @@ impl SiglipConfig {
 
     /// Checks divisibility constraints.
     pub fn validate(&self) -> Result<()> {
-        if self.hidden_size == 0 || self.num_attention_heads == 0 || self.hidden_size % self.num_attention_heads != 0 {
+        if self.hidden_size == 0
+            || self.num_attention_heads == 0
+            || !self.hidden_size.is_multiple_of(self.num_attention_heads)
+        {
             return Err(PolicyError::Config(format!(
                 "siglip hidden_size {} not divisible by num_attention_heads {}",
                 self.hidden_size, self.num_attention_heads
             )));
         }
-        if self.patch_size == 0 || self.image_size % self.patch_size != 0 {
+        if self.patch_size == 0 || !self.image_size.is_multiple_of(self.patch_size) {
             return Err(PolicyError::Config(format!(
                 "siglip image_size {} not divisible by patch_size {}",
                 self.image_size, self.patch_size
@@ -125,13 +128,13 @@ pub struct BackboneConfig {
 impl BackboneConfig {
     /// Checks head constraints.
     pub fn validate(&self) -> Result<()> {
-        if self.num_kv_heads == 0 || self.num_heads % self.num_kv_heads != 0 {
+        if self.num_kv_heads == 0 || !self.num_heads.is_multiple_of(self.num_kv_heads) {
             return Err(PolicyError::Config(format!(
                 "num_heads {} must be a multiple of num_kv_heads {}",
                 self.num_heads, self.num_kv_heads
             )));
         }
-        if self.head_dim == 0 || self.head_dim % 2 != 0 {
+        if self.head_dim == 0 || !self.head_dim.is_multiple_of(2) {
             return Err(PolicyError::Config(format!("head_dim {} must be even (RoPE)", self.head_dim)));
         }
         if self.depth == 0 {
@@ -382,7 +385,7 @@ impl PolicyConfig {
     pub fn validate(&self) -> Result<()> {
         self.vision.validate()?;
         self.backbone.validate()?;
-        if self.wrist_image_size % self.vision.patch_size != 0 || self.wrist_image_size == 0 {
+        if !self.wrist_image_size.is_multiple_of(self.vision.patch_size) || self.wrist_image_size == 0 {
             return Err(PolicyError::Config(format!(
                 "wrist_image_size {} not a positive multiple of patch_size {}",
                 self.wrist_image_size, self.vision.patch_size
@@ -405,10 +408,10 @@ impl PolicyConfig {
         if self.flow.num_steps == 0 || self.flow.beta_alpha <= 0.0 || self.flow.beta_beta <= 0.0 {
             return Err(PolicyError::Config("flow: num_steps ≥ 1 and Beta parameters > 0 required".into()));
         }
-        if let Variant::EgoBridge(eb) = &self.variant {
-            if eb.blur <= 0.0 || eb.scaling <= 0.0 || eb.scaling >= 1.0 || eb.dtw_gamma <= 0.0 {
-                return Err(PolicyError::Config("egobridge: blur > 0, 0 < scaling < 1, dtw_gamma > 0".into()));
-            }
+        if let Variant::EgoBridge(eb) = &self.variant
+            && (eb.blur <= 0.0 || eb.scaling <= 0.0 || eb.scaling >= 1.0 || eb.dtw_gamma <= 0.0)
+        {
+            return Err(PolicyError::Config("egobridge: blur > 0, 0 < scaling < 1, dtw_gamma > 0".into()));
         }
         Ok(())
     }

@@ -21,7 +21,13 @@ use crate::error::{PolicyError, Result};
 
 /// Soft-DTW (Cuturi & Blondel) between `x: [tx, d]` and `y: [ty, d]`, row-major.
 pub fn soft_dtw(x: &[f64], y: &[f64], d: usize, gamma: f64) -> Result<f64> {
-    if d == 0 || x.len() % d != 0 || y.len() % d != 0 || x.is_empty() || y.is_empty() || gamma <= 0.0 {
+    if d == 0
+        || !x.len().is_multiple_of(d)
+        || !y.len().is_multiple_of(d)
+        || x.is_empty()
+        || y.is_empty()
+        || gamma <= 0.0
+    {
         return Err(PolicyError::Shape(format!(
             "soft-DTW inputs of {} and {} values, dim {d}, γ {gamma}",
             x.len(),

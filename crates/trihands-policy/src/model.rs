@@ -94,6 +94,7 @@ struct SeededInit {
 impl ModuleMapper for SeededInit {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let rng = &mut self.rng;
+        let grad = |t: Tensor<D>| if t.device().is_autodiff() { t.set_require_grad(true) } else { t };
         param.map(|t| {
             let dims = t.dims();
             let device = t.device();
@@ -101,12 +102,12 @@ impl ModuleMapper for SeededInit {
             if D == 1 {
                 let vals = t.clone().try_into_vec_as::<f32>().unwrap_or_default();
                 let constant = vals.windows(2).all(|w| w[0] == w[1]);
-                return if constant { t } else { t.zeros_like().set_require_grad(true) };
+                return if constant { t } else { grad(t.zeros_like()) };
             }
             let fan_in = if D == 4 { dims[1..].iter().product::<usize>() } else { dims[0] };
             let bound = 1.0 / (fan_in.max(1) as f32).sqrt();
             let vals: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..=bound)).collect();
-            Tensor::<1>::from_floats(vals.as_slice(), &device).reshape(dims).set_require_grad(true)
+            grad(Tensor::<1>::from_floats(vals.as_slice(), &device).reshape(dims))
         })
     }
 }

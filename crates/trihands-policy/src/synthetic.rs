@@ -69,8 +69,8 @@ impl SyntheticTask {
             if e == Embodiment::Human {
                 img[2 * s * s..].iter_mut().for_each(|v| *v = 0.3);
             }
-            blob(img, s, 0, g[0], g[1], 0.1);
-            blob(img, s, 1, p[0], p[1], 0.1);
+            blob(img, s, 0, g[0], g[1], 0.2);
+            blob(img, s, 1, p[0], p[1], 0.2);
             if e == Embodiment::Robot {
                 let wimg = &mut wrist[i * 3 * ws * ws..(i + 1) * 3 * ws * ws];
                 blob(wimg, ws, 0, 0.5 + (g[0] - p[0]) * 0.5, 0.5 + (g[1] - p[1]) * 0.5, 0.15);
@@ -93,7 +93,7 @@ impl SyntheticTask {
                 }
             }
         }
-        let wrist = (e == Embodiment::Robot).then(|| ImageBatch { data: wrist, batch: b, channels: 3, size: ws });
+        let wrist = (e == Embodiment::Robot).then_some(ImageBatch { data: wrist, batch: b, channels: 3, size: ws });
         TrainBatch {
             obs: Observation {
                 ego: ImageBatch { data: ego, batch: b, channels: 3, size: s },

@@ -53,7 +53,7 @@ fn timesteps_follow_scaled_beta_toward_noise() {
     let mut rng = step_rng(2, 0);
     let cfg = FlowConfig::default();
     let t = sample_times(&mut rng, 40_000, &cfg).expect("times");
-    assert!(t.iter().all(|&x| x >= 0.001 && x <= 1.0));
+    assert!(t.iter().all(|&x| (0.001..=1.0).contains(&x)));
     let mean = t.iter().map(|&x| f64::from(x)).sum::<f64>() / t.len() as f64;
     // E[Beta(1.5, 1)] = 0.6 → 0.999·0.6 + 0.001
     assert!((mean - 0.6004).abs() < 0.005, "mean {mean}");

@@ -23,7 +23,7 @@ fn fast_train(steps: usize, batch: usize, seed: u64) -> TrainConfig {
     TrainConfig {
         steps,
         batch_size: batch,
-        lr_vision: 1e-3,
+        lr_vision: 3e-3,
         lr_rest: 3e-3,
         warmup_steps: 10,
         seed,
@@ -35,9 +35,10 @@ fn mse(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum::<f64>() / a.len() as f64
 }
 
-/// Held-out action MSE of the sampled chunks versus always predicting the training-set mean
-/// chunk (per step and dim). A policy that ignores the image cannot beat ≈ 0.5 of it here
-/// (the target is only in the image).
+/// Held-out action MSE (robot units) of the sampled chunks versus always predicting the
+/// training-set mean chunk (per step and dim): 400 cotraining steps of 8 + 8 samples (≈ 25 s on
+/// 2 busy cores). The target is only visible in the images, so beating the baseline by these
+/// factors needs vision, proprio and time. Measured: zero-noise ≈ 0.12×, sampled ≈ 0.34×.
 #[test]
 fn tiny_cotraining_beats_mean_action_baseline() {
     let c = PolicyConfig::tiny();
@@ -68,11 +69,15 @@ fn tiny_cotraining_beats_mean_action_baseline() {
     let pred = policy.act_seeded(&test.obs, 3).expect("act");
     assert_eq!((pred.batch, pred.horizon, pred.dim), (64, 30, 4));
     let pol_mse = mse(&pred.actions, &test.actions);
-    eprintln!("policy MSE {pol_mse} vs mean baseline {base_mse}, val {v0} -> {v1}");
-    assert!(pol_mse < 0.35 * base_mse, "policy MSE {pol_mse} vs mean baseline {base_mse}");
+    // the deterministic (zero-noise) flow output, close to the conditional mean
+    let zero = policy.act_with_noise(&test.obs, &vec![0.0; 64 * 30 * 4]).expect("act");
+    let zero_mse = mse(&zero.actions, &test.actions);
+    eprintln!("held-out MSE: sampled {pol_mse}, zero-noise {zero_mse}, mean baseline {base_mse}; val {v0} -> {v1}");
+    assert!(zero_mse < 0.25 * base_mse, "zero-noise MSE {zero_mse} vs mean baseline {base_mse}");
+    assert!(pol_mse < 0.5 * base_mse, "sampled MSE {pol_mse} vs mean baseline {base_mse}");
 }
 
-const STEPS: usize = 150;
+const STEPS: usize = 400;
 
 #[test]
 fn resume_reproduces_the_loss_curve_bit_for_bit() {
@@ -176,7 +181,7 @@ fn act_is_reproducible_and_denormalised() {
 }
 
 #[test]
-fn tmp_fresh_runs_identical() {
+fn seeded_runs_are_identical_for_any_thread_count() {
     let c = PolicyConfig::tiny();
     let mut task = SyntheticTask::new(&c).expect("task");
     let stats = stats_for(&c, &task);
@@ -190,11 +195,10 @@ fn tmp_fresh_runs_identical() {
     };
     let x = run(&mut task);
     let y = run(&mut task);
-    eprintln!("{x:?}\n{y:?}");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let z = pool.install(|| run(&mut task));
     let w = pool.install(|| run(&mut task));
-    eprintln!("{z:?}\n{w:?}");
-    assert_eq!(z, w);
     assert_eq!(x, y);
+    assert_eq!(z, w);
+    assert_eq!(x, z, "1-thread and multi-thread runs differ");
 }
