@@ -19,6 +19,19 @@
 //! * Time is injected through [`clock::Clock`]; tests run the 200 Hz loop on [`clock::SimClock`] with the
 //!   [`sim::SimulatedPiper`] stepped in lock-step ([`sim::LockstepArm`]); real-time jitter is measured by
 //!   the `control_loop` bench and `trihands robot replay --realtime`.
+//! * CAN decoding is stricter than the SDK where the SDK passes garbage on: a DLC other than 8, an unknown
+//!   id, an enumerated byte outside its documented values, a bad MIT checksum, and the values the SDK's
+//!   abnormal-data filter silently drops are all typed [`ProtocolError`]s. The MIT converter refuses
+//!   out-of-range values instead of wrapping them. Vendor conflicts are kept visible, not resolved:
+//!   0x471 motor 7 is [`protocol::MotorSelect::Seven`] (what `EnableArm(7)` sends), the 0x473 max-speed
+//!   value stays raw (`max_speed_raw`, unit disputed), the MIT torque range is the code's ±8 N·m.
+//! * The simulated arm's feedback rates (200 Hz for 0x2Ax/0x25x, 40 Hz for 0x26x) are an inference from
+//!   the vendor's ≈3040 frames/s, not a vendor statement.
+//! * Safety defaults ([`SafetyEnvelope::default`], [`ExecutorConfig::default`]): SDK joint limits, half the
+//!   URDF joint speeds, a workspace box in front of the arm, ≤ 3 cm / 0.3 rad TCP motion per 30 Hz step,
+//!   IK accepted at 0.1 mm / 0.001 rad; the watchdog holds after 50 ms without feedback and disables the
+//!   motors after 250 ms. [`driver::PiperDriver::shutdown`] disables the motors (the arm drops): bring it
+//!   to a rest pose first.
 //! * The action-chunk type ([`executor::ActionChunk`]: camera-frame TCP poses + [`executor::Grasp`]) is
 //!   defined here, to be aligned with the dataset crate later.
 
