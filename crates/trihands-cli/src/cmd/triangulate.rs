@@ -1,10 +1,132 @@
-//! `trihands triangulate` (placeholder until its crate lands).
+//! `trihands triangulate <take-dir | annotation.json | manifest> --out <dir> [--shard i/n]`: multi-view hand
+//! triangulation of one take or of every take of a manifest (one path per line), in parallel, skipping takes
+//! whose outputs already exist. Writes `<take>.parquet` and `<take>.summary.json` per take and a
+//! `run_summary*.json`; a take that fails is listed there and does not stop the others.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use trihands_triangulation::batch::{Shard, TakeStatus, run_takes};
+use trihands_triangulation::io::{expand_inputs, write_trihands_take};
+use trihands_triangulation::pipeline::TakeConfig;
+use trihands_triangulation::select::InlierCounting;
+use trihands_triangulation::synthetic::{SceneConfig, generate};
+
+/// How the 95 % rule counts (see the trihands-triangulation crate docs).
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum Counting {
+    /// A joint passes when it is under the threshold in every subset camera that sees it.
+    PerJoint,
+    /// Every subset camera has ≥ 95 % of its joints under its threshold.
+    PerCamera,
+    /// ≥ 95 % of all observations of the subset are under the threshold.
+    Pooled,
+}
 
 /// Arguments of `trihands triangulate`.
 #[derive(clap::Args, Debug)]
-pub struct TriangulateArgs {}
+pub struct TriangulateArgs {
+    /// A trihands take directory (take.json + keypoints.jsonl [+ poses.jsonl]), an Ego-Exo4D hand annotation
+    /// JSON (…/hand/annotation/<take_uid>.json), or a manifest listing such paths one per line.
+    input: Option<PathBuf>,
+    /// Output directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Process only shard i of n (take k of the manifest belongs to shard k mod n), e.g. `--shard 3/16`.
+    #[arg(long)]
+    shard: Option<String>,
+    /// A JSON file with the full pipeline configuration (`TakeConfig`); the flags below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Huber scale δ in pixels.
+    #[arg(long)]
+    delta_px: Option<f64>,
+    /// Longest gap (frames) filled by linear interpolation; 0 disables filling.
+    #[arg(long)]
+    max_gap: Option<usize>,
+    /// Ignore keypoints with a confidence below this.
+    #[arg(long)]
+    min_confidence: Option<f64>,
+    /// Reprojection threshold as a fraction of max(H, W) of each camera.
+    #[arg(long)]
+    threshold_fraction: Option<f64>,
+    /// How the ≥ 95 % of joints rule counts.
+    #[arg(long, value_enum)]
+    counting: Option<Counting>,
+    /// Instead of triangulating, write a synthetic take (Aria ego + 5 exo cameras, two hands) to this directory.
+    #[arg(long, value_name = "DIR")]
+    make_synthetic: Option<PathBuf>,
+    /// Frames of the synthetic take.
+    #[arg(long, default_value_t = 300)]
+    synthetic_frames: usize,
+}
 
 /// Runs `trihands triangulate`.
-pub fn run(_args: &TriangulateArgs) -> anyhow::Result<()> {
-    anyhow::bail!("trihands triangulate is not part of this build yet")
+pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &args.make_synthetic {
+        let scene = generate(&SceneConfig::noisy_with_outliers(args.synthetic_frames, 7))?;
+        write_trihands_take(&scene.take, dir)?;
+        println!("wrote synthetic take ({} frames) to {}", args.synthetic_frames, dir.display());
+        return Ok(());
+    }
+    let input = args.input.as_ref().context("an input take directory, annotation file or manifest is required")?;
+    let out = args.out.as_ref().context("--out <dir> is required")?;
+    let mut cfg = match &args.config {
+        Some(p) => serde_json::from_str::<TakeConfig>(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )
+        .with_context(|| format!("parsing {}", p.display()))?,
+        None => TakeConfig::default(),
+    };
+    if let Some(d) = args.delta_px {
+        cfg.selection.huber.delta_px = d;
+    }
+    if let Some(g) = args.max_gap {
+        cfg.max_gap = g;
+    }
+    if let Some(c) = args.min_confidence {
+        cfg.min_confidence = c;
+    }
+    if let Some(t) = args.threshold_fraction {
+        cfg.selection.threshold_fraction = t;
+    }
+    if let Some(c) = args.counting {
+        cfg.selection.counting = match c {
+            Counting::PerJoint => InlierCounting::PerJoint,
+            Counting::PerCamera => InlierCounting::PerCamera,
+            Counting::Pooled => InlierCounting::Pooled,
+        };
+    }
+    let shard = args.shard.as_deref().map(Shard::parse).transpose()?;
+    let inputs = expand_inputs(input)?;
+    let mine = inputs.iter().enumerate().filter(|(k, _)| shard.is_none_or(|s| s.contains(*k))).count();
+    let bar =
+        if std::env::var_os("SLURM_JOB_ID").is_some() { ProgressBar::hidden() } else { ProgressBar::new(mine as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} takes  {elapsed_precise}  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let summary = run_takes(&inputs, out, shard, &cfg, &|t| {
+        bar.set_message(t.name.clone());
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    for t in &summary.takes {
+        match &t.status {
+            TakeStatus::Done { hand_frames_in, hand_frames_out } => {
+                println!("{}: {hand_frames_out}/{hand_frames_in} hand-frames out", t.name)
+            }
+            TakeStatus::Skipped => println!("{}: already done, skipped", t.name),
+            TakeStatus::Failed { error } => eprintln!("{}: FAILED: {error}", t.name),
+        }
+    }
+    println!(
+        "{} done, {} skipped, {} failed; outputs in {}",
+        summary.done,
+        summary.skipped,
+        summary.failed,
+        out.display()
+    );
+    Ok(())
 }
