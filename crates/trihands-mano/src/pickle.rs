@@ -509,14 +509,24 @@ fn as_usize_list(v: &Value) -> Result<Vec<usize>, String> {
 }
 
 fn numeric(v: &Value, what: &str) -> Result<Vec<f64>, String> {
-    match to_ndarray(v)?.data {
+    match to_ndarray_at(v, 0)?.data {
         NdData::Numeric(x) => Ok(x),
         NdData::Text(_) => Err(format!("{what} is text, not numbers")),
     }
 }
 
+/// Deepest list nesting accepted (guards the recursion against crafted files).
+const MAX_DEPTH: usize = 32;
+
 /// Interprets a value as an n-dimensional array (see the module docs for what is recognised).
 pub fn to_ndarray(v: &Value) -> Result<NdArray, String> {
+    to_ndarray_at(v, 0)
+}
+
+fn to_ndarray_at(v: &Value, depth: usize) -> Result<NdArray, String> {
+    if depth > MAX_DEPTH {
+        return Err(format!("lists nested deeper than {MAX_DEPTH}"));
+    }
     match v {
         Value::Int(i) => Ok(NdArray { shape: vec![], data: NdData::Numeric(vec![*i as f64]) }),
         Value::Float(x) => Ok(NdArray { shape: vec![], data: NdData::Numeric(vec![*x]) }),
@@ -533,7 +543,7 @@ pub fn to_ndarray(v: &Value) -> Result<NdArray, String> {
             let mut shape_inner: Option<Vec<usize>> = None;
             let mut data = Vec::new();
             for it in &items {
-                let a = to_ndarray(it)?;
+                let a = to_ndarray_at(it, depth + 1)?;
                 match &shape_inner {
                     None => shape_inner = Some(a.shape.clone()),
                     Some(s) if *s != a.shape => return Err("ragged nested list".into()),
