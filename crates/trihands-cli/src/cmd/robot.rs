@@ -66,7 +66,7 @@ enum RobotCommand {
         #[command(flatten)]
         model: ModelArgs,
         /// Six joint values in rad, comma separated.
-        #[arg(long, value_delimiter = ',', num_args = 6, allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         joints: Vec<f64>,
     },
     /// Inverse kinematics for a TCP pose in the base frame.
@@ -74,13 +74,13 @@ enum RobotCommand {
         #[command(flatten)]
         model: ModelArgs,
         /// TCP position x,y,z (m).
-        #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         xyz: Vec<f64>,
         /// TCP orientation rx,ry,rz (deg, Piper convention R = Rz·Ry·Rx).
-        #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         rpy_deg: Vec<f64>,
         /// Warm start (rad, comma separated); default: the home pose.
-        #[arg(long, value_delimiter = ',', num_args = 6, allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
         seed: Option<Vec<f64>>,
     },
     /// Replay a recorded chunk file on the simulated arm, or on a real bus with --can.
@@ -159,7 +159,7 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
             let dt = t0.elapsed();
             println!("q (rad) = {:?}", sol.q.map(|v| (v * 1e6).round() / 1e6));
             println!(
-                "reachable = {}, residual = {:.3e} m / {:.3e} rad, {} iterations, {} restarts, {:.1} us",
+                "reachable = {}, residual = {:.3e} m / {:.3e} rad, {} iterations, best attempt {} (0 = warm start), {:.1} us",
                 sol.reachable,
                 sol.position_error_m,
                 sol.orientation_error_rad,
