@@ -68,7 +68,7 @@ pub struct IkSolution {
     pub reachable: bool,
     /// Total LM iterations over all attempts.
     pub iterations: usize,
-    /// Restarts used (0 when the warm start converged).
+    /// Index of the attempt that produced `q` (0 = the warm start, k = the k-th random restart).
     pub restarts_used: usize,
 }
 
