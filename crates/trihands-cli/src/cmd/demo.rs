@@ -29,11 +29,16 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut report = String::from("# trihands demo report\n\n");
     let start = Instant::now();
-    let stages: [(&str, StageFn); 1] = [("geometry: fisheye → extent-matched pinhole", geometry_stage)];
+    let stages: [(&str, StageFn); 3] = [
+        ("geometry: fisheye → extent-matched pinhole", geometry_stage),
+        ("triangulation: synthetic multi-view take → 3-D hands", triangulation_stage),
+        ("mano: IK fit to the triangulated right hand → human tool frames", mano_stage),
+    ];
+    let mut state = DemoState::default();
     for (index, (name, stage)) in stages.iter().enumerate() {
         eprintln!("[{}/{}] {name}", index + 1, stages.len());
         let t = Instant::now();
-        let section = stage(args).with_context(|| format!("demo stage `{name}`"))?;
+        let section = stage(args, &mut state).with_context(|| format!("demo stage `{name}`"))?;
         writeln!(report, "## {}. {name}\n\n{section}\n_{:.2} s_\n", index + 1, t.elapsed().as_secs_f64())?;
     }
     writeln!(report, "Total: {:.1} s", start.elapsed().as_secs_f64())?;
@@ -44,7 +49,17 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     Ok(())
 }
 
-type StageFn = fn(&DemoArgs) -> Result<String>;
+type StageFn = fn(&DemoArgs, &mut DemoState) -> Result<String>;
+
+/// What one stage hands to the next.
+#[derive(Default)]
+struct DemoState {
+    /// Right-hand joints per frame in the ego camera frame (Ego-Exo4D order), from triangulation.
+    right_hand_in_camera: Vec<[Option<Vector3<f64>>; 21]>,
+}
+
+/// The synthetic MANO model (MANO's layout, made-up values) bundled for the demo; users pass their own.
+const SYNTHETIC_MANO_NPZ: &[u8] = include_bytes!("../../../../fixtures/mano/synthetic_mano_right.npz");
 
 /// The Aria RGB camera of the MPS sample at 1408² (cameras.md §4.1), the human's head-mounted fisheye.
 pub fn aria_rgb_1408() -> Result<Fisheye624> {
@@ -86,7 +101,7 @@ pub fn render_tabletop(camera: &dyn CameraModel, depth_m: f64) -> RgbImage {
     image
 }
 
-fn geometry_stage(args: &DemoArgs) -> Result<String> {
+fn geometry_stage(args: &DemoArgs, _state: &mut DemoState) -> Result<String> {
     let human = aria_rgb_1408()?;
     let robot = robot_head_camera()?;
     let depth_human = 0.45;
@@ -145,4 +160,94 @@ fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
     let mut bytes = Vec::new();
     image.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)?;
     crate::cmd::write_atomic(path, &bytes)
+}
+
+fn triangulation_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
+    use trihands_triangulation::synthetic::{SceneConfig, generate};
+    use trihands_triangulation::{TakeConfig, pipeline, triangulate_take};
+
+    let frames = if args.quick { 60 } else { 300 };
+    let scene = generate(&SceneConfig::noisy_with_outliers(frames, 11))?;
+    let t = Instant::now();
+    let result = triangulate_take(&scene.take, &TakeConfig::default())?;
+    let secs = t.elapsed().as_secs_f64();
+    // Rows are frame-major with the right hand first, like the ground truth.
+    let pairs = result.rows.iter().enumerate().filter_map(|(i, row)| {
+        scene.ground_truth.get(i / 2).map(|truth| (&row.joints_world, &truth[row.hand.index()]))
+    });
+    let (mpjpe_m, joints) = pipeline::mpjpe(pairs);
+    state.right_hand_in_camera = result
+        .rows
+        .iter()
+        .filter(|row| row.hand == trihands_triangulation::Hand::Right && row.joints_ego.iter().all(Option::is_some))
+        .map(|row| row.joints_ego)
+        .collect();
+    let summary = &result.summary;
+    let out = args.out.join("triangulation");
+    std::fs::create_dir_all(&out)?;
+    crate::cmd::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())?;
+    Ok(format!(
+        "Synthetic take: {} frames, {} cameras (Aria Fisheye624 ego on a moving head + GoPro-like exo), σ = 1 px, \
+         ~10 % gross outliers (isolated, second-person hands, left/right swaps).  \n\
+         Hand-frames: {} in, {} triangulated, {} interpolated, dropped {:?}; subset sizes {:?}.  \n\
+         MPJPE against ground truth: {:.2} mm over {joints} joints; median reprojection {:.2} px; \
+         Huber cost {:.1} → {:.1} after refinement; {:.0} frames/s.  \n\
+         Summary: `triangulation/summary.json`.\n",
+        summary.frames_in,
+        result.camera_names.len(),
+        summary.hand_frames_in,
+        summary.hand_frames_triangulated,
+        summary.hand_frames_interpolated,
+        summary.dropped,
+        summary.camera_count_histogram,
+        mpjpe_m * 1e3,
+        summary.reprojection_px.p50,
+        summary.huber_cost_dlt,
+        summary.huber_cost_refined,
+        summary.frames_in as f64 / secs,
+    ))
+}
+
+fn mano_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
+    use trihands_mano::ik::initial_guess;
+    use trihands_mano::{BatchSummary, IkOptions, IkSolver, IkTarget, KeypointOrder, ManoModel, tool};
+
+    let out = args.out.join("mano");
+    std::fs::create_dir_all(&out)?;
+    let model_path = out.join("synthetic_mano_right.npz");
+    crate::cmd::write_atomic(&model_path, SYNTHETIC_MANO_NPZ)?;
+    let model = ManoModel::load(&model_path)?;
+    let targets: Vec<IkTarget> = state
+        .right_hand_in_camera
+        .iter()
+        .map(|joints| IkTarget::from_points(joints, KeypointOrder::EgoExo4d))
+        .collect();
+    let first = targets.first().context("triangulation produced no complete right-hand frame")?;
+    let options = IkOptions { fit_shape: true, ..IkOptions::default() };
+    let start = initial_guess(&model, first, options.flat_hand_mean)?;
+    let solver = IkSolver::new(&model, options)?;
+    let t = Instant::now();
+    let fits = solver.fit_sequence(&targets, &start, |_| {})?;
+    let secs = t.elapsed().as_secs_f64();
+    let summary = BatchSummary::new(&fits);
+    let params: Vec<_> = fits.iter().map(|f| f.params.clone()).collect();
+    let camera_from_tool = tool::tcp_poses(&model, &params)?;
+    let positions: Vec<[f64; 3]> = camera_from_tool.iter().map(|p| p.translation.vector.into()).collect();
+    crate::cmd::write_atomic(&out.join("camera_from_tool.json"), serde_json::to_string(&positions)?.as_bytes())?;
+    let travel: f64 = positions.windows(2).map(|w| (Vector3::from(w[1]) - Vector3::from(w[0])).norm()).sum();
+    Ok(format!(
+        "Fitted the synthetic MANO model (MANO layout, made-up values; pass your own MANO_RIGHT file to \
+         `trihands mano fit`) to {} frames of the triangulated right hand, shape and pose free, warm-started \
+         frame to frame: mean keypoint error {:.2} mm → {:.2} mm (median {:.2} mm; the synthetic skeleton is \
+         not a MANO hand, so a few mm remain), {:.0} % converged, {:.0} frames/s.  \n\
+         Human tool frame (middle-finger proximal joint ∘ fixed rotation) travels {:.3} m in the camera frame.  \n\
+         Poses: `mano/camera_from_tool.json`.\n",
+        summary.frames,
+        summary.mean_initial_error * 1e3,
+        summary.mean_error * 1e3,
+        summary.median_error * 1e3,
+        summary.converged_fraction * 100.0,
+        summary.frames as f64 / secs,
+        travel,
+    ))
 }
