@@ -6,10 +6,14 @@
 //! every scalar residual component r (u and v separately), ½r² when |r| ≤ δ, δ|r| − ½δ² otherwise. A Huber
 //! on the per-camera 2-D norm would be a different objective; this crate uses the component-wise one.
 //!
-//! Each iteration solves the iteratively-reweighted Gauss–Newton system `(H + λ·diag H) Δ = −g` with
-//! weights 1 or δ/|r| per component, and accepts a step only if it strictly lowers the cost. The result is
-//! therefore never worse than the start (the DLT point); if the start cannot be projected into every view
-//! the point is returned unchanged.
+//! Each iteration builds two Gauss–Newton models — the exact one (curvature weight 1 inside δ, 0 beyond) and
+//! the iteratively-reweighted one (1 or δ/|r|) — and tries the damped step `(H + λ·diag H_irls) Δ = −g` of
+//! each, exact first; an accepted step is extrapolated (doubling) while the cost keeps falling, which matters
+//! along the flat valleys an outlier view creates. Only steps that strictly lower the cost are accepted, so
+//! the result is never worse than the start (the DLT point); if the start cannot be projected into every
+//! view the point is returned unchanged. On the golden scenes the result matches scipy's
+//! `least_squares(loss="huber")` to 1e-9 in cost and 1e-6 m for ≥ 220 of 240 joints, and is within 0.1 % in
+//! cost for the rest (degenerate 3-camera scenes with a fully offset camera).
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
