@@ -6,7 +6,7 @@
 //!   pinhole ([`ImagePipeline::with_remap`]).
 //! * Geometry: a square crop (the largest centred square, or with augmentation a random square covering
 //!   `crop_scale` of the short side at a random position), resized to `size × size` (default 224) with a
-//!   triangle (bilinear, anti-aliased) filter.
+//!   separable triangle filter widened by the downscale ratio (anti-aliased bilinear, edge replication).
 //! * Colour jitter (with augmentation): brightness, contrast and saturation factors drawn uniformly from
 //!   `[1 − j, 1 + j]`, applied in that order on the output image (contrast and saturation around the
 //!   Rec. 601 luma), as torchvision's `ColorJitter` without hue.
@@ -16,7 +16,6 @@
 
 use std::path::Path;
 
-use image::imageops::FilterType;
 use image::{Rgb, RgbImage};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -211,18 +210,79 @@ impl ImagePipeline {
         }
         let d = self.draw(w, h, seed);
         let (x, y, side) = d.crop;
-        let view = image::imageops::crop_imm(img, x, y, side, side);
-        let size = self.config.size;
-        let mut out = if side == size {
-            view.to_image()
-        } else {
-            image::imageops::resize(&*view, size, size, FilterType::Triangle)
-        };
+        let mut out = resample_square(img, x, y, side, self.config.size);
         if (d.brightness, d.contrast, d.saturation) != (1.0, 1.0, 1.0) {
             jitter(&mut out, d.brightness, d.contrast, d.saturation);
         }
         Ok(out)
     }
+}
+
+/// Per-output-sample taps of a triangle filter widened by the downscale ratio (area-aware, like
+/// `image`'s `FilterType::Triangle` and PIL's bilinear), with edge replication; `taps` per output.
+fn filter_taps(src_len: u32, out_len: u32) -> (Vec<usize>, Vec<f32>, usize) {
+    let scale = f64::from(src_len) / f64::from(out_len);
+    let support = scale.max(1.0);
+    let taps = (2.0 * support).ceil() as usize + 1;
+    let mut index = vec![0usize; out_len as usize * taps];
+    let mut weight = vec![0.0f32; out_len as usize * taps];
+    for i in 0..out_len as usize {
+        let centre = (i as f64 + 0.5) * scale - 0.5;
+        let first = (centre - support).floor() as i64 + 1;
+        let mut total = 0.0;
+        let mut w = vec![0.0f64; taps];
+        for (k, wk) in w.iter_mut().enumerate() {
+            let j = first + k as i64;
+            *wk = (1.0 - ((j as f64 - centre) / support).abs()).max(0.0);
+            total += *wk;
+            index[i * taps + k] = j.clamp(0, i64::from(src_len) - 1) as usize;
+        }
+        for (k, wk) in w.iter().enumerate() {
+            weight[i * taps + k] = if total > 0.0 { (wk / total) as f32 } else { 0.0 };
+        }
+    }
+    (index, weight, taps)
+}
+
+/// Resamples the square `side × side` at `(x0, y0)` of `img` to `out × out` (separable triangle filter).
+fn resample_square(img: &RgbImage, x0: u32, y0: u32, side: u32, out: u32) -> RgbImage {
+    let (w, _) = img.dimensions();
+    let raw = img.as_raw();
+    let (hi, hw, ht) = filter_taps(side, out);
+    let (vi, vw, vt) = filter_taps(side, out);
+    let (side_u, out_u) = (side as usize, out as usize);
+    // Horizontal pass over the rows the vertical pass needs (all of the crop).
+    let mut tmp = vec![0.0f32; side_u * out_u * 3];
+    for r in 0..side_u {
+        let row = &raw[((y0 as usize + r) * w as usize + x0 as usize) * 3..];
+        let dst = &mut tmp[r * out_u * 3..(r + 1) * out_u * 3];
+        for x in 0..out_u {
+            let mut acc = [0.0f32; 3];
+            for k in 0..ht {
+                let (j, wt) = (hi[x * ht + k] * 3, hw[x * ht + k]);
+                acc[0] += wt * f32::from(row[j]);
+                acc[1] += wt * f32::from(row[j + 1]);
+                acc[2] += wt * f32::from(row[j + 2]);
+            }
+            dst[x * 3..x * 3 + 3].copy_from_slice(&acc);
+        }
+    }
+    let mut outbuf = vec![0u8; out_u * out_u * 3];
+    let mut acc = vec![0.0f32; out_u * 3];
+    for y in 0..out_u {
+        acc.fill(0.0);
+        for k in 0..vt {
+            let (j, wt) = (vi[y * vt + k], vw[y * vt + k]);
+            let src = &tmp[j * out_u * 3..(j + 1) * out_u * 3];
+            for (a, s) in acc.iter_mut().zip(src) {
+                *a += wt * s;
+            }
+        }
+        for (o, a) in outbuf[y * out_u * 3..(y + 1) * out_u * 3].iter_mut().zip(&acc) {
+            *o = a.round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    RgbImage::from_raw(out, out, outbuf).unwrap_or_else(|| RgbImage::new(out, out))
 }
 
 fn luma(p: &Rgb<u8>) -> f32 {
@@ -303,6 +363,23 @@ mod tests {
         assert_eq!(out.dimensions(), (45, 45));
         // Wrong source size is a typed error, not a panic.
         assert!(matches!(with_down.process(&gradient(10, 10), None), Err(DatasetError::Image { .. })));
+    }
+
+    #[test]
+    fn resampler_matches_image_triangle_filter() {
+        let img =
+            RgbImage::from_fn(300, 200, |x, y| Rgb([((x * 7) ^ y) as u8, (x + 3 * y) as u8, ((x * y) % 251) as u8]));
+        for (x0, y0, side, out) in [(0, 0, 200, 64), (50, 0, 200, 200), (10, 20, 150, 224), (100, 0, 200, 100)] {
+            let ours = resample_square(&img, x0, y0, side, out);
+            let crop = image::imageops::crop_imm(&img, x0, y0, side, side).to_image();
+            let theirs = image::imageops::resize(&crop, out, out, image::imageops::FilterType::Triangle);
+            let diff: f64 =
+                ours.as_raw().iter().zip(theirs.as_raw()).map(|(a, b)| f64::from(a.abs_diff(*b))).sum::<f64>()
+                    / ours.as_raw().len() as f64;
+            assert!(diff < 1.5, "mean abs diff {diff} for {side} -> {out}");
+        }
+        let flat = RgbImage::from_pixel(50, 50, Rgb([10, 200, 77]));
+        assert!(resample_square(&flat, 0, 0, 50, 17).pixels().all(|p| p.0 == [10, 200, 77]));
     }
 
     #[test]
