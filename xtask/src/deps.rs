@@ -1,5 +1,5 @@
-//! The layer check: geometry → triangulation → mano → dataset → policy → robot, with the CLI and xtask on
-//! top, and no burn below the policy (dataset and robot never reach it, not even transitively).
+//! The layer check: geometry → triangulation → mano → dataset → policy → robot → sim, with the CLI and xtask on
+//! top, and no burn below the policy (dataset, robot and sim never reach it, not even transitively).
 
 use std::collections::{BTreeSet, HashMap};
 use std::path::Path;
@@ -9,17 +9,18 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 /// Project crates in layer order; a crate may depend only on crates before it.
-pub(crate) const LAYERS: [&str; 6] = [
+pub(crate) const LAYERS: [&str; 7] = [
     "trihands-geometry",
     "trihands-triangulation",
     "trihands-mano",
     "trihands-dataset",
     "trihands-policy",
     "trihands-robot",
+    "trihands-sim",
 ];
 
 /// Crates that must never have burn in their dependency tree.
-const BURN_FREE: [&str; 2] = ["trihands-dataset", "trihands-robot"];
+const BURN_FREE: [&str; 3] = ["trihands-dataset", "trihands-robot", "trihands-sim"];
 
 fn metadata(root: &Path) -> Result<Value> {
     let out = Command::new("cargo")
