@@ -30,6 +30,8 @@ enum Command {
     Policy(cmd::policy::PolicyArgs),
     /// AgileX Piper: kinematics, replay on the simulated or real arm, monitoring.
     Robot(cmd::robot::RobotArgs),
+    /// Evaluation statistics: success rates with Clopper–Pearson, Wilson and Gaussian intervals, from rollout logs.
+    Eval(cmd::eval::EvalArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -43,5 +45,6 @@ fn main() -> anyhow::Result<()> {
         Command::Dataset(args) => cmd::dataset::run(args),
         Command::Policy(args) => cmd::policy::run(args),
         Command::Robot(args) => cmd::robot::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
     }
 }

@@ -3,6 +3,7 @@
 pub mod calib;
 pub mod dataset;
 pub mod demo;
+pub mod eval;
 pub mod mano;
 pub mod policy;
 pub mod robot;
