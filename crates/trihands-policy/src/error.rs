@@ -40,6 +40,9 @@ pub enum PolicyError {
         "unknown or unavailable device `{0}` (known: flex, ndarray [feature ndarray], wgpu [feature wgpu], cuda[:N] [feature cuda])"
     )]
     Device(String),
+    /// A training set could not be read into minibatches.
+    #[error(transparent)]
+    Dataset(#[from] trihands_dataset::DatasetError),
     /// A numerical problem (non-finite loss, empty batch …).
     #[error("numerical error: {0}")]
     Numerical(String),

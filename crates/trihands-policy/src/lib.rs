@@ -52,6 +52,7 @@
 pub mod backbone;
 pub mod batch;
 pub mod config;
+pub mod data;
 pub mod device;
 pub mod egobridge;
 pub mod error;

@@ -122,7 +122,8 @@ pub fn sample_path(
     style: &MotionStyle,
     fps: u32,
 ) -> crate::Result<ToolTrajectory> {
-    if fps == 0 || !(style.speed_m_s > 0.0) || !style.pause_s.is_finite() || style.pause_s < 0.0 {
+    let speed_ok = style.speed_m_s.is_finite() && style.speed_m_s > 0.0;
+    if fps == 0 || !speed_ok || !style.pause_s.is_finite() || style.pause_s < 0.0 {
         return Err(crate::SimError::InvalidConfig(format!("bad motion: fps {fps}, style {style:?}")));
     }
     let dt = 1.0 / f64::from(fps);

@@ -515,7 +515,7 @@ mod tests {
         let cfg = EpisodeConfig { max_steps: 60, execute_steps: 1, record: true, stop_on_success: false };
         let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        let ds = write_demonstrations(&[out.clone()], 30, &dir.path().join("demos")).unwrap();
+        let ds = write_demonstrations(std::slice::from_ref(&out), 30, &dir.path().join("demos")).unwrap();
         assert_eq!(ds.frames.len(), out.frames.len());
         assert_eq!(ds.tasks, vec![TaskKind::Pick.instruction().to_string()]);
         let row = ds.row_f64(keys::ACTION, 3).unwrap();

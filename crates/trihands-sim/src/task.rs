@@ -221,11 +221,11 @@ impl TaskWorld {
     pub fn step(&mut self, world_from_tool: &Pose, closure: f64) {
         let tool = world_from_tool.translation.vector;
         if closure < CLOSED {
-            if self.attachment.take().is_some() && self.spec.task == TaskKind::Pick {
-                if let Some(cube) = self.scene.body_mut(CUBE) {
-                    let t = &mut cube.world_from_body.translation.vector;
-                    t.z = 0.02;
-                }
+            if self.attachment.take().is_some()
+                && self.spec.task == TaskKind::Pick
+                && let Some(cube) = self.scene.body_mut(CUBE)
+            {
+                cube.world_from_body.translation.vector.z = 0.02;
             }
             return;
         }

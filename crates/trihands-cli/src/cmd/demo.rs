@@ -12,6 +12,9 @@ use nalgebra::{Rotation3, Vector2, Vector3};
 use trihands_geometry::extent::{self, Axis};
 use trihands_geometry::undistort::{Interpolation, RemapTable};
 use trihands_geometry::{CameraModel, Fisheye624, ImageSize, Pinhole};
+use trihands_sim::rollout::SuccessTable;
+
+use crate::cmd::world;
 
 /// Arguments of `trihands demo`.
 #[derive(clap::Args, Debug)]
@@ -22,6 +25,16 @@ pub struct DemoArgs {
     /// A faster, smaller run (used by CI).
     #[arg(long)]
     pub quick: bool,
+    /// Run only these stages (repeatable: geometry, robot, human, policy, eval); each reads what the
+    /// earlier stages wrote under --out. Default: all.
+    #[arg(long = "stage", value_parser = ["geometry", "robot", "human", "policy", "eval"])]
+    pub stages: Vec<String>,
+    /// Override the number of optimisation steps per policy.
+    #[arg(long)]
+    pub train_steps: Option<usize>,
+    /// Your own MANO right-hand model (`MANO_RIGHT.pkl` or `.npz`) instead of the bundled synthetic one.
+    #[arg(long)]
+    pub mano: Option<PathBuf>,
 }
 
 /// Runs `trihands demo`.
@@ -29,20 +42,46 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut report = String::from("# trihands demo report\n\n");
     let start = Instant::now();
-    let stages: [(&str, StageFn); 3] = [
-        ("geometry: fisheye → extent-matched pinhole", geometry_stage),
-        ("triangulation: synthetic multi-view take → 3-D hands", triangulation_stage),
-        ("mano: IK fit to the triangulated right hand → human tool frames", mano_stage),
+    let mut scale = world::Scale::new(args.quick);
+    if let Some(steps) = args.train_steps {
+        scale.train_steps = steps.max(1);
+    }
+    writeln!(
+        report,
+        "Everything below was produced by this run on a synthetic tabletop world (`trihands-sim`), with {} \
+         (`{}`). Scale: `{}`.\n",
+        if args.quick { "the `--quick` settings" } else { "the default settings" },
+        std::env::args().collect::<Vec<_>>().join(" "),
+        serde_json::to_string(&scale)?,
+    )?;
+    let mut state = DemoState { world: world::World::new(scale)?, table: None };
+    let all: [(&str, &str, StageFn); 5] = [
+        ("geometry", "geometry: fisheye → extent-matched pinhole", geometry_stage),
+        ("robot", "robot: scripted expert demonstrations on the simulated CAN arm → LeRobot v3.0", robot_stage),
+        ("human", "human: MANO hand demonstrations → triangulation → MANO fit → human dataset", human_stage),
+        ("policy", "policy: cotraining vs robot-only flow matching", train_stage),
+        ("eval", "evaluation: closed loop in unseen and training environments", eval_stage),
     ];
-    let mut state = DemoState::default();
+    let stages: Vec<(&str, StageFn)> = all
+        .iter()
+        .filter(|(key, _, _)| args.stages.is_empty() || args.stages.iter().any(|s| s == key))
+        .map(|(_, name, f)| (*name, *f))
+        .collect();
     for (index, (name, stage)) in stages.iter().enumerate() {
         eprintln!("[{}/{}] {name}", index + 1, stages.len());
         let t = Instant::now();
         let section = stage(args, &mut state).with_context(|| format!("demo stage `{name}`"))?;
-        writeln!(report, "## {}. {name}\n\n{section}\n_{:.2} s_\n", index + 1, t.elapsed().as_secs_f64())?;
+        writeln!(report, "## {}. {name}\n\n{section}\n_{:.1} s_\n", index + 1, t.elapsed().as_secs_f64())?;
+    }
+    if let Some(table) = &state.table {
+        writeln!(report, "## Results\n\n{}\n\n{}", table.to_markdown(), conclusion(table))?;
     }
     writeln!(report, "Total: {:.1} s", start.elapsed().as_secs_f64())?;
-    let report_path = args.out.join("report.md");
+    let report_path = if args.stages.is_empty() {
+        args.out.join("report.md")
+    } else {
+        args.out.join(format!("report-{}.md", args.stages.join("-")))
+    };
     crate::cmd::write_atomic(&report_path, report.as_bytes())?;
     println!("{report}");
     println!("report written to {}", report_path.display());
@@ -52,10 +91,74 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 type StageFn = fn(&DemoArgs, &mut DemoState) -> Result<String>;
 
 /// What one stage hands to the next.
-#[derive(Default)]
 struct DemoState {
-    /// Right-hand joints per frame in the ego camera frame (Ego-Exo4D order), from triangulation.
-    right_hand_in_camera: Vec<[Option<Vector3<f64>>; 21]>,
+    world: world::World,
+    table: Option<SuccessTable>,
+}
+
+fn robot_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
+    world::robot_stage(&args.out, &mut state.world)
+}
+
+fn human_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
+    let dir = args.out.join("mano");
+    std::fs::create_dir_all(&dir)?;
+    let model_path = match &args.mano {
+        Some(p) => p.clone(),
+        None => {
+            let p = dir.join("synthetic_mano_right.npz");
+            crate::cmd::write_atomic(&p, SYNTHETIC_MANO_NPZ)?;
+            p
+        }
+    };
+    world::human_stage(&args.out, &mut state.world, &model_path)
+}
+
+fn train_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
+    world::train_stage(&args.out, &mut state.world)
+}
+
+fn eval_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
+    let (text, table) = world::eval_stage(&args.out, &mut state.world)?;
+    state.table = Some(table);
+    Ok(text)
+}
+
+/// What the numbers say, stated from the intervals alone (nothing here is tuned to a result).
+fn conclusion(table: &SuccessTable) -> String {
+    let mut out = String::from("### What this run shows\n\n");
+    for split in &table.splits {
+        let get = |name: &str| split.rows.iter().find(|r| r.policy == name).map(|r| &r.mean);
+        let (Some(co), Some(ro)) = (get("cotrained"), get("robot-only")) else { continue };
+        let (a, b) = (co.pooled_clopper_pearson, ro.pooled_clopper_pearson);
+        let verdict = if a.lower > b.upper {
+            "cotraining **helps**: the pooled 95% Clopper–Pearson intervals do not overlap"
+        } else if b.lower > a.upper {
+            "cotraining **hurts**: the pooled 95% Clopper–Pearson intervals do not overlap"
+        } else {
+            "the comparison is **inconclusive** at this scale: the pooled 95% Clopper–Pearson intervals overlap"
+        };
+        out.push_str(&format!(
+            "* {} environments: cotrained {}/{} ({:.0}% [{:.0}, {:.0}]) vs robot-only {}/{} ({:.0}% [{:.0}, {:.0}]); {verdict}.\n",
+            split.environment,
+            co.pooled_successes,
+            co.pooled_episodes,
+            a.estimate * 100.0,
+            a.lower * 100.0,
+            a.upper * 100.0,
+            ro.pooled_successes,
+            ro.pooled_episodes,
+            b.estimate * 100.0,
+            b.lower * 100.0,
+            b.upper * 100.0,
+        ));
+    }
+    out.push_str(
+        "\nThese are small policies trained for minutes on a few demonstrations; the paper's finding that \
+         cotraining needs many more steps than robot-only training applies. Read the training-environment row as \
+         the convergence check before reading the unseen-environment row as transfer.\n",
+    );
+    out
 }
 
 /// The synthetic MANO model (MANO's layout, made-up values) bundled for the demo; users pass their own.
@@ -160,94 +263,4 @@ fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
     let mut bytes = Vec::new();
     image.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)?;
     crate::cmd::write_atomic(path, &bytes)
-}
-
-fn triangulation_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
-    use trihands_triangulation::synthetic::{SceneConfig, generate};
-    use trihands_triangulation::{TakeConfig, pipeline, triangulate_take};
-
-    let frames = if args.quick { 60 } else { 300 };
-    let scene = generate(&SceneConfig::noisy_with_outliers(frames, 11))?;
-    let t = Instant::now();
-    let result = triangulate_take(&scene.take, &TakeConfig::default())?;
-    let secs = t.elapsed().as_secs_f64();
-    // Rows are frame-major with the right hand first, like the ground truth.
-    let pairs = result.rows.iter().enumerate().filter_map(|(i, row)| {
-        scene.ground_truth.get(i / 2).map(|truth| (&row.joints_world, &truth[row.hand.index()]))
-    });
-    let (mpjpe_m, joints) = pipeline::mpjpe(pairs);
-    state.right_hand_in_camera = result
-        .rows
-        .iter()
-        .filter(|row| row.hand == trihands_triangulation::Hand::Right && row.joints_ego.iter().all(Option::is_some))
-        .map(|row| row.joints_ego)
-        .collect();
-    let summary = &result.summary;
-    let out = args.out.join("triangulation");
-    std::fs::create_dir_all(&out)?;
-    crate::cmd::write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(summary)?.as_bytes())?;
-    Ok(format!(
-        "Synthetic take: {} frames, {} cameras (Aria Fisheye624 ego on a moving head + GoPro-like exo), σ = 1 px, \
-         ~10 % gross outliers (isolated, second-person hands, left/right swaps).  \n\
-         Hand-frames: {} in, {} triangulated, {} interpolated, dropped {:?}; subset sizes {:?}.  \n\
-         MPJPE against ground truth: {:.2} mm over {joints} joints; median reprojection {:.2} px; \
-         Huber cost {:.1} → {:.1} after refinement; {:.0} frames/s.  \n\
-         Summary: `triangulation/summary.json`.\n",
-        summary.frames_in,
-        result.camera_names.len(),
-        summary.hand_frames_in,
-        summary.hand_frames_triangulated,
-        summary.hand_frames_interpolated,
-        summary.dropped,
-        summary.camera_count_histogram,
-        mpjpe_m * 1e3,
-        summary.reprojection_px.p50,
-        summary.huber_cost_dlt,
-        summary.huber_cost_refined,
-        summary.frames_in as f64 / secs,
-    ))
-}
-
-fn mano_stage(args: &DemoArgs, state: &mut DemoState) -> Result<String> {
-    use trihands_mano::ik::initial_guess;
-    use trihands_mano::{BatchSummary, IkOptions, IkSolver, IkTarget, KeypointOrder, ManoModel, tool};
-
-    let out = args.out.join("mano");
-    std::fs::create_dir_all(&out)?;
-    let model_path = out.join("synthetic_mano_right.npz");
-    crate::cmd::write_atomic(&model_path, SYNTHETIC_MANO_NPZ)?;
-    let model = ManoModel::load(&model_path)?;
-    let targets: Vec<IkTarget> = state
-        .right_hand_in_camera
-        .iter()
-        .map(|joints| IkTarget::from_points(joints, KeypointOrder::EgoExo4d))
-        .collect();
-    let first = targets.first().context("triangulation produced no complete right-hand frame")?;
-    let options = IkOptions { fit_shape: true, ..IkOptions::default() };
-    let start = initial_guess(&model, first, options.flat_hand_mean)?;
-    let solver = IkSolver::new(&model, options)?;
-    let t = Instant::now();
-    let fits = solver.fit_sequence(&targets, &start, |_| {})?;
-    let secs = t.elapsed().as_secs_f64();
-    let summary = BatchSummary::new(&fits);
-    let params: Vec<_> = fits.iter().map(|f| f.params.clone()).collect();
-    let camera_from_tool = tool::tcp_poses(&model, &params)?;
-    let positions: Vec<[f64; 3]> = camera_from_tool.iter().map(|p| p.translation.vector.into()).collect();
-    crate::cmd::write_atomic(&out.join("camera_from_tool.json"), serde_json::to_string(&positions)?.as_bytes())?;
-    let travel: f64 = positions.windows(2).map(|w| (Vector3::from(w[1]) - Vector3::from(w[0])).norm()).sum();
-    Ok(format!(
-        "Fitted the synthetic MANO model (MANO layout, made-up values; pass your own MANO_RIGHT file to \
-         `trihands mano fit`) to {} frames of the triangulated right hand, shape and pose free, warm-started \
-         frame to frame: mean keypoint error {:.2} mm → {:.2} mm (median {:.2} mm; the synthetic skeleton is \
-         not a MANO hand, so a few mm remain), {:.0} % converged, {:.0} frames/s.  \n\
-         Human tool frame (middle-finger proximal joint ∘ fixed rotation) travels {:.3} m in the camera frame.  \n\
-         Poses: `mano/camera_from_tool.json`.\n",
-        summary.frames,
-        summary.mean_initial_error * 1e3,
-        summary.mean_error * 1e3,
-        summary.median_error * 1e3,
-        summary.converged_fraction * 100.0,
-        summary.frames as f64 / secs,
-        travel,
-    ))
 }

@@ -9,6 +9,7 @@ pub mod policy;
 pub mod robot;
 pub mod triangulate;
 pub mod undistort;
+pub mod world;
 
 use std::path::Path;
 

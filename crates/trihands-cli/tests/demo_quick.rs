@@ -1,0 +1,78 @@
+//! End to end: `trihands demo --quick` runs every stage and writes well-formed outputs whose reported
+//! numbers can be recomputed from the logs.
+
+use std::path::Path;
+use std::process::Command;
+
+use trihands_dataset::{LeRobotDataset, TrainSet};
+use trihands_sim::rollout::{SuccessTable, read_rollouts};
+
+fn non_empty(path: &Path) {
+    let len = std::fs::metadata(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).len();
+    assert!(len > 0, "{} is empty", path.display());
+}
+
+fn png(path: &Path) -> image::RgbImage {
+    non_empty(path);
+    image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())).to_rgb8()
+}
+
+#[test]
+fn quick_demo_runs_every_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let status = Command::new(env!("CARGO_BIN_EXE_trihands"))
+        .args(["demo", "--quick", "--out"])
+        .arg(&out)
+        .status()
+        .expect("running trihands demo");
+    assert!(status.success(), "trihands demo --quick failed");
+
+    // Geometry.
+    for f in ["human_fisheye.png", "human_extent_matched.png", "human_pinhole_100deg.png", "robot_at_matched_depth.png"]
+    {
+        png(&out.join("geometry").join(f));
+    }
+    // Robot demonstrations: a LeRobot v3.0 dataset with both tasks, and the imported training set.
+    let demos = LeRobotDataset::open(&out.join("robot/demos")).unwrap();
+    assert_eq!(demos.info.codebase_version, "v3.0");
+    assert_eq!(demos.tasks.len(), 2);
+    assert!(demos.frames.len() > 100);
+    let robot = TrainSet::open(&out.join("datasets/robot")).unwrap();
+    assert_eq!(robot.len(), demos.frames.len());
+    assert!(robot.dataset.frames.columns.contains_key("observation.images.head"));
+    // Human: triangulation and MANO numbers, and the human training set with images.
+    let human_summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("human/summary.json")).unwrap()).unwrap();
+    assert!(human_summary["triangulated"].as_u64().unwrap() > 0);
+    for v in human_summary["mpjpe_mm"].as_array().unwrap() {
+        let mm = v.as_f64().unwrap();
+        assert!(mm > 0.0 && mm < 20.0, "MPJPE {mm} mm");
+    }
+    let human = TrainSet::open(&out.join("datasets/human")).unwrap();
+    assert!(!human.is_empty());
+    assert!(human.dataset.frames.columns.contains_key("observation.images.ego"));
+    assert_eq!(png(&out.join("human/example_extent_matched.png")).width(), 32 * 8);
+    png(&out.join("human/example_fisheye_reprojected_hand.png"));
+    png(&out.join("datasets/marginals.png"));
+    // Policies: checkpoints and loss logs with one row per step.
+    for name in ["cotrained", "robot-only"] {
+        let ckpt = out.join("policies").join(name);
+        for f in ["config.json", "stats.json", "model.bpk", "loss.csv"] {
+            non_empty(&ckpt.join(f));
+        }
+        let rows = std::fs::read_to_string(ckpt.join("loss.csv")).unwrap().lines().count();
+        assert_eq!(rows, 120 + 1, "{name}: loss.csv rows");
+    }
+    png(&out.join("policies/loss.png"));
+    // Evaluation: every episode logged; the report's table is recomputable from the log.
+    let records = read_rollouts(out.join("eval/rollouts.jsonl")).unwrap();
+    assert_eq!(records.len(), 2 * 2 * (3 + 2));
+    let table = SuccessTable::from_records(&records, 0.95).unwrap();
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains(&table.to_markdown()), "report table differs from the one recomputed from the log");
+    for section in ["## 1.", "## 2.", "## 3.", "## 4.", "## 5.", "## Results", "What this run shows"] {
+        assert!(report.contains(section), "report lacks {section}");
+    }
+    png(&out.join("eval/success.png"));
+}

@@ -1,0 +1,239 @@
+//! Minibatches from trihands training sets: the dataset → policy glue.
+//!
+//! A [`TrainSetSource`] holds one [`EmbodimentData`] per embodiment, decoded once from a
+//! [`trihands_dataset::TrainSet`]: images as bytes (CHW), proprioception and action chunks already
+//! normalised by the set's own [`Normalizer`] (the paper's per-dataset mean-centring and ±1 scaling,
+//! rotations untouched), so the model's own [`crate::PolicyStats`] should be the identity. Chunks whose
+//! positions leave the 1st–99th percentile range are dropped when the set was built with
+//! `OutlierMode::Drop`, and clipped otherwise.
+
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use trihands_dataset::lerobot::Column;
+use trihands_dataset::trainset::keys;
+use trihands_dataset::{Normalizer, TrainSet};
+
+use crate::batch::{ImageBatch, Observation, TrainBatch};
+use crate::config::{Embodiment, PolicyConfig};
+use crate::error::{PolicyError, Result};
+use crate::train::DataSource;
+
+/// Which columns of a training set feed the policy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SourceConfig {
+    /// Image feature of the ego camera.
+    pub ego_key: String,
+    /// Image feature of the wrist camera (robot only).
+    pub wrist_key: Option<String>,
+    /// One-value feature with the gripper opening as a fraction of fully open; it replaces the grasp
+    /// dimension of the proprioception (as `2·fraction − 1`). Without it that dimension is 0.
+    pub gripper_key: Option<String>,
+}
+
+/// One embodiment's samples, decoded.
+#[derive(Clone, Debug)]
+pub struct EmbodimentData {
+    /// Whose samples.
+    pub embodiment: Embodiment,
+    /// Number of samples.
+    pub len: usize,
+    image_size: usize,
+    ego: Vec<u8>,
+    wrist_size: usize,
+    wrist: Option<Vec<u8>>,
+    proprio_dim: usize,
+    proprio: Vec<f32>,
+    horizon: usize,
+    action_dim: usize,
+    actions: Vec<f32>,
+    pad: Vec<f32>,
+    /// The action normaliser of the set (to map predictions back).
+    pub normalizer: Normalizer,
+    /// Samples dropped by the percentile filter.
+    pub dropped: usize,
+}
+
+fn image_cells<'a>(set: &'a TrainSet, key: &str) -> Result<&'a [trihands_dataset::lerobot::ImageCell]> {
+    match set.dataset.frames.columns.get(key) {
+        Some(Column::Image(cells)) => Ok(cells),
+        Some(_) => Err(PolicyError::Config(format!("training set column `{key}` is not an image"))),
+        None => Err(PolicyError::Config(format!("training set has no column `{key}`"))),
+    }
+}
+
+fn decode_chw(bytes: &[u8], name: &str, size: usize, out: &mut Vec<u8>) -> Result<()> {
+    let img = trihands_dataset::image::decode_image(bytes, name)?;
+    if img.width() as usize != size || img.height() as usize != size {
+        return Err(PolicyError::Shape(format!(
+            "{name}: image is {}×{}, the policy wants {size}²",
+            img.width(),
+            img.height()
+        )));
+    }
+    let plane = size * size;
+    let start = out.len();
+    out.resize(start + 3 * plane, 0);
+    for (i, p) in img.pixels().enumerate() {
+        for c in 0..3 {
+            out[start + c * plane + i] = p[c];
+        }
+    }
+    Ok(())
+}
+
+/// The normalised proprioception of one state: the encoded TCP pose (`D` values, grasp slot last),
+/// normalised, with the grasp slot set from the gripper fraction (`2·f − 1`) or 0.
+pub fn proprio_vector(normalizer: &Normalizer, state: &[f64], gripper_fraction: Option<f64>) -> Vec<f32> {
+    let mut v = state.to_vec();
+    normalizer.normalize(&mut v);
+    if let Some(last) = v.last_mut() {
+        *last = gripper_fraction.map_or(0.0, |f| 2.0 * f.clamp(0.0, 1.0) - 1.0);
+    }
+    v.into_iter().map(|x| x as f32).collect()
+}
+
+impl EmbodimentData {
+    /// Decodes `set` for `embodiment` under `config`.
+    pub fn from_trainset(
+        set: &TrainSet,
+        embodiment: Embodiment,
+        source: &SourceConfig,
+        config: &PolicyConfig,
+    ) -> Result<Self> {
+        let dims = config.dims(embodiment);
+        let space_dim = set.meta.config.space.dim();
+        let horizon = set.meta.config.chunk.horizon;
+        if dims.action_dim != space_dim || dims.proprio_dim != space_dim || horizon != config.horizon {
+            return Err(PolicyError::Config(format!(
+                "training set has {space_dim}-D actions over {horizon} steps; the {} policy wants {}-D actions, {}-D proprio, {} steps",
+                embodiment.name(),
+                dims.action_dim,
+                dims.proprio_dim,
+                config.horizon
+            )));
+        }
+        let normalizer = set
+            .stats
+            .features
+            .get(keys::ACTION)
+            .cloned()
+            .ok_or_else(|| PolicyError::Config("training set stats have no `action` normaliser".into()))?;
+        let ego_cells = image_cells(set, &source.ego_key)?;
+        let wrist_cells = source.wrist_key.as_deref().map(|k| image_cells(set, k)).transpose()?;
+        let gripper = match source.gripper_key.as_deref() {
+            Some(k) => match set.dataset.frames.columns.get(k) {
+                Some(Column::F32 { dim: 1, values }) => Some(values.as_slice()),
+                _ => return Err(PolicyError::Config(format!("training set has no one-value float column `{k}`"))),
+            },
+            None => None,
+        };
+        let (s, ws) = (config.vision.image_size, config.wrist_image_size);
+        let mut data = Self {
+            embodiment,
+            len: 0,
+            image_size: s,
+            ego: Vec::new(),
+            wrist_size: ws,
+            wrist: wrist_cells.map(|_| Vec::new()),
+            proprio_dim: space_dim,
+            proprio: Vec::new(),
+            horizon,
+            action_dim: space_dim,
+            actions: Vec::new(),
+            pad: Vec::new(),
+            normalizer,
+            dropped: 0,
+        };
+        for i in 0..set.len() {
+            let (chunk, pad) = set.chunk(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no chunk")))?;
+            let steps: Vec<Vec<f64>> =
+                chunk.chunks_exact(space_dim).map(|s| s.iter().map(|&v| f64::from(v)).collect()).collect();
+            if !steps.iter().zip(pad).all(|(s, &p)| p || data.normalizer.keeps(s)) {
+                data.dropped += 1;
+                continue;
+            }
+            let state = set
+                .dataset
+                .row_f64(keys::STATE, i)
+                .ok_or_else(|| PolicyError::Shape(format!("sample {i}: no `{}`", keys::STATE)))?;
+            let fraction = gripper.and_then(|g| g.get(i)).map(|&f| f64::from(f));
+            data.proprio.extend(proprio_vector(&data.normalizer, &state, fraction));
+            for (step, &p) in steps.iter().zip(pad) {
+                let mut v = step.clone();
+                data.normalizer.normalize(&mut v);
+                data.actions.extend(v.iter().map(|&x| x as f32));
+                data.pad.push(if p { 0.0 } else { 1.0 });
+            }
+            let cell = ego_cells.get(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no ego image")))?;
+            decode_chw(&cell.bytes, &format!("{} row {i}", source.ego_key), s, &mut data.ego)?;
+            if let (Some(cells), Some(buf)) = (wrist_cells, data.wrist.as_mut()) {
+                let cell = cells.get(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no wrist image")))?;
+                decode_chw(&cell.bytes, &format!("wrist row {i}"), ws, buf)?;
+            }
+            data.len += 1;
+        }
+        if data.len == 0 {
+            return Err(PolicyError::Config(format!("no usable {} samples in the training set", embodiment.name())));
+        }
+        Ok(data)
+    }
+
+    /// A minibatch of the samples `indices`.
+    pub fn batch(&self, indices: &[usize]) -> Result<TrainBatch> {
+        let b = indices.len();
+        let (s, ws) = (self.image_size, self.wrist_size);
+        let (img, wimg) = (3 * s * s, 3 * ws * ws);
+        let mut ego = Vec::with_capacity(b * img);
+        let mut wrist = self.wrist.as_ref().map(|_| Vec::with_capacity(b * wimg));
+        let mut proprio = Vec::with_capacity(b * self.proprio_dim);
+        let hd = self.horizon * self.action_dim;
+        let mut actions = Vec::with_capacity(b * hd);
+        let mut pad = Vec::with_capacity(b * self.horizon);
+        for &i in indices {
+            if i >= self.len {
+                return Err(PolicyError::Shape(format!("sample {i} of {}", self.len)));
+            }
+            ego.extend(self.ego[i * img..(i + 1) * img].iter().map(|&v| f32::from(v) / 255.0));
+            if let (Some(out), Some(src)) = (wrist.as_mut(), self.wrist.as_ref()) {
+                out.extend(src[i * wimg..(i + 1) * wimg].iter().map(|&v| f32::from(v) / 255.0));
+            }
+            proprio.extend_from_slice(&self.proprio[i * self.proprio_dim..(i + 1) * self.proprio_dim]);
+            actions.extend_from_slice(&self.actions[i * hd..(i + 1) * hd]);
+            pad.extend_from_slice(&self.pad[i * self.horizon..(i + 1) * self.horizon]);
+        }
+        let wrist = wrist.map(|data| ImageBatch { data, batch: b, channels: 3, size: ws });
+        Ok(TrainBatch {
+            obs: Observation {
+                ego: ImageBatch { data: ego, batch: b, channels: 3, size: s },
+                wrist_valid: if wrist.is_some() { vec![true; b] } else { Vec::new() },
+                wrist,
+                proprio,
+                embodiment: self.embodiment,
+            },
+            actions,
+            pad,
+        })
+    }
+}
+
+/// Minibatches drawn uniformly (with replacement) from decoded training sets.
+#[derive(Clone, Debug)]
+pub struct TrainSetSource {
+    /// Human samples (absent for robot-only training).
+    pub human: Option<EmbodimentData>,
+    /// Robot samples.
+    pub robot: EmbodimentData,
+}
+
+impl DataSource for TrainSetSource {
+    fn sample(&mut self, embodiment: Embodiment, batch: usize, rng: &mut ChaCha8Rng) -> Result<TrainBatch> {
+        let data = match embodiment {
+            Embodiment::Robot => &self.robot,
+            Embodiment::Human => {
+                self.human.as_ref().ok_or_else(|| PolicyError::Config("no human data to sample".into()))?
+            }
+        };
+        let indices: Vec<usize> = (0..batch).map(|_| rng.random_range(0..data.len)).collect();
+        data.batch(&indices)
+    }
+}
