@@ -237,3 +237,94 @@ impl DataSource for TrainSetSource {
         data.batch(&indices)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+    use rand::SeedableRng;
+    use trihands_dataset::lerobot::ImageCell;
+    use trihands_dataset::trainset::{BuildConfig, build_human};
+    use trihands_dataset::{ActionSpace, HumanEpisode, RotationRepr};
+
+    fn human_set(frames: usize, size: u32) -> TrainSet {
+        let episode = |offset: f64| HumanEpisode {
+            task: "pick".into(),
+            camera_from_tool: (0..frames)
+                .map(|t| {
+                    let x = offset + 0.01 * t as f64;
+                    nalgebra::Isometry3::from_parts(
+                        Translation3::new(x, -0.5 * x, 0.5),
+                        UnitQuaternion::from_euler_angles(0.1 * x, 0.0, 0.0),
+                    )
+                })
+                .collect(),
+            world_from_camera: vec![nalgebra::Isometry3::identity(); frames],
+            images: Some(
+                (0..frames)
+                    .map(|t| {
+                        let img = image::RgbImage::from_pixel(size, size, image::Rgb([t as u8, 100, 200]));
+                        ImageCell { bytes: trihands_dataset::image::encode_png(&img).unwrap(), path: String::new() }
+                    })
+                    .collect(),
+            ),
+        };
+        let cfg = BuildConfig { space: ActionSpace { rotation: RotationRepr::SixD }, ..BuildConfig::default() };
+        build_human(&[episode(0.0), episode(0.2)], 30, &cfg, serde_json::Value::Null).unwrap()
+    }
+
+    fn config() -> PolicyConfig {
+        let mut c = PolicyConfig::tiny();
+        c.human.action_dim = 10;
+        c.human.proprio_dim = 10;
+        c
+    }
+
+    fn source() -> SourceConfig {
+        SourceConfig { ego_key: "observation.images.ego".into(), wrist_key: None, gripper_key: None }
+    }
+
+    #[test]
+    fn batches_carry_normalised_chunks_images_and_proprio() {
+        let set = human_set(40, 16);
+        let c = config();
+        let data = EmbodimentData::from_trainset(&set, Embodiment::Human, &source(), &c).unwrap();
+        assert_eq!(data.len, set.len());
+        let batch = data.batch(&[0, data.len - 1]).unwrap();
+        assert_eq!(batch.obs.ego.data.len(), 2 * 3 * 16 * 16);
+        // The red channel of sample 0 is frame 0's value (0), of the last sample frame 39's.
+        assert_eq!(batch.obs.ego.data[0], 0.0);
+        assert!((batch.obs.ego.data[3 * 16 * 16] - 39.0 / 255.0).abs() < 1e-6);
+        assert_eq!(batch.actions.len(), 2 * 30 * 10);
+        // Normalised positions stay in ±1; the chunk's first step is the normalised state's next pose.
+        assert!(batch.actions.chunks(10).all(|a| a[..3].iter().all(|v| v.abs() <= 1.0 + 1e-6)));
+        let mut first = set.chunk(0).unwrap().0[..10].iter().map(|&v| f64::from(v)).collect::<Vec<_>>();
+        data.normalizer.normalize(&mut first);
+        for (a, b) in batch.actions[..10].iter().zip(&first) {
+            assert!((f64::from(*a) - b).abs() < 1e-6);
+        }
+        // The grasp slot of the proprioception is 0 without a gripper column.
+        assert_eq!(batch.obs.proprio[9], 0.0);
+        // Padded steps are flagged 0 at the end of an episode.
+        let last = &batch.pad[30..];
+        assert_eq!(last[0], 1.0);
+        assert_eq!(last[29], 0.0);
+        let mut src = TrainSetSource { human: Some(data.clone()), robot: data };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        assert_eq!(src.sample(Embodiment::Human, 4, &mut rng).unwrap().obs.batch(), 4);
+    }
+
+    #[test]
+    fn mismatched_sets_are_errors_not_panics() {
+        let set = human_set(35, 16);
+        let mut c = config();
+        c.human.action_dim = 4;
+        assert!(EmbodimentData::from_trainset(&set, Embodiment::Human, &source(), &c).is_err());
+        let bad = SourceConfig { ego_key: "nope".into(), ..source() };
+        assert!(EmbodimentData::from_trainset(&set, Embodiment::Human, &bad, &config()).is_err());
+        let wrong_size = human_set(35, 8);
+        assert!(EmbodimentData::from_trainset(&wrong_size, Embodiment::Human, &source(), &config()).is_err());
+        let data = EmbodimentData::from_trainset(&set, Embodiment::Human, &source(), &config()).unwrap();
+        assert!(data.batch(&[data.len]).is_err());
+    }
+}

@@ -153,6 +153,14 @@ fn conclusion(table: &SuccessTable) -> String {
             b.upper * 100.0,
         ));
     }
+    let any_success = table.splits.iter().flat_map(|s| &s.rows).any(|r| r.mean.pooled_successes > 0);
+    if !any_success {
+        out.push_str(
+            "\n**Neither policy completed a task in this run.** Their chunks were refused by the safety envelope or \
+             ran out of time (reasons in the evaluation stage and in `eval/rollouts.jsonl`), so this run says \
+             nothing about the effect of cotraining; only the pipeline around the policies is demonstrated.\n",
+        );
+    }
     out.push_str(
         "\nThese are small policies trained for minutes on a few demonstrations; the paper's finding that \
          cotraining needs many more steps than robot-only training applies. Read the training-environment row as \

@@ -70,7 +70,7 @@ impl Scale {
             Self {
                 robot_demos: 16,
                 human_demos: 16,
-                train_steps: 1500,
+                train_steps: 2500,
                 batch: 16,
                 eval_test: 20,
                 eval_train: 10,
@@ -708,11 +708,21 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     }
     plot_success(&table, &dir.join("success.png"))?;
     let safety = records.iter().filter(|r| r.reason.is_some()).count();
+    // Why episodes ended early, by kind ("TCP jumps", "joint 1 needs", …), so a failure mode is visible.
+    let mut kinds: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
+    for r in records.iter().filter_map(|r| r.reason.as_deref()) {
+        let tail = r.split_once(": ").map_or(r, |(_, t)| t);
+        let tail = tail.split_once(": ").map_or(tail, |(_, t)| t);
+        let kind: String = tail.split_whitespace().take(2).collect::<Vec<_>>().join(" ");
+        *kinds.entry(kind).or_default() += 1;
+    }
+    let kinds = kinds.iter().map(|(k, n)| format!("{n}× \"{k} …\"")).collect::<Vec<_>>().join(", ");
     Ok((
         format!(
             "{} closed-loop episodes per policy ({} unseen test and {} training environments per task; 15 of each \
              30-step chunk executed open loop through the executor on the simulated CAN arm; an episode ends at \
-             success or after {} steps). {safety} episodes ended early because the safety envelope refused a chunk. \
+             success or after {} steps). {safety} episodes ended early because the safety envelope refused a chunk \
+             ({kinds}). \
              Rollouts: `eval/rollouts.jsonl` (recompute the table with `trihands eval report eval/rollouts.jsonl`); \
              bars: `eval/success.png`; first/last ego frames of one episode per policy: `eval/*_first_last.png`.\n",
             specs.len(),
