@@ -75,4 +75,16 @@ fn quick_demo_runs_every_stage() {
         assert!(report.contains(section), "report lacks {section}");
     }
     png(&out.join("eval/success.png"));
+
+    // A stage runs on its own from the files the earlier stages wrote, with identical results (the
+    // evaluation is seeded and the policies are read back from their checkpoints).
+    let status = Command::new(env!("CARGO_BIN_EXE_trihands"))
+        .args(["demo", "--quick", "--stage", "eval", "--out"])
+        .arg(&out)
+        .status()
+        .expect("running trihands demo --stage eval");
+    assert!(status.success(), "trihands demo --stage eval failed");
+    let again = read_rollouts(out.join("eval/rollouts.jsonl")).unwrap();
+    assert_eq!(again, records, "re-running the evaluation from the checkpoints changed its results");
+    assert!(std::fs::read_to_string(out.join("report-eval.md")).unwrap().contains("## Results"));
 }

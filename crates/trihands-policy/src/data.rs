@@ -28,6 +28,19 @@ pub struct SourceConfig {
     /// One-value feature with the gripper opening as a fraction of fully open; it replaces the grasp
     /// dimension of the proprioception (as `2·fraction − 1`). Without it that dimension is 0.
     pub gripper_key: Option<String>,
+    /// Chunk positions relative to the current position, in normalised units (openpi's delta-action
+    /// transform): the target of step k is `norm(a_k) − norm(s)` on x, y, z, so the first step of a chunk
+    /// sits near 0 whatever the model's absolute error. Rotations and the grasp stay absolute. Whoever
+    /// executes the chunk adds the normalised state back ([`to_absolute`]).
+    pub relative_positions: bool,
+}
+
+/// Undoes [`SourceConfig::relative_positions`] on one normalised action step, given the sample's
+/// normalised proprioception.
+pub fn to_absolute(step: &mut [f64], proprio: &[f32]) {
+    for (a, s) in step.iter_mut().zip(proprio).take(3) {
+        *a += f64::from(*s);
+    }
 }
 
 /// One embodiment's samples, decoded.
@@ -157,13 +170,19 @@ impl EmbodimentData {
                 .row_f64(keys::STATE, i)
                 .ok_or_else(|| PolicyError::Shape(format!("sample {i}: no `{}`", keys::STATE)))?;
             let fraction = gripper.and_then(|g| g.get(i)).map(|&f| f64::from(f));
-            data.proprio.extend(proprio_vector(&data.normalizer, &state, fraction));
+            let proprio = proprio_vector(&data.normalizer, &state, fraction);
             for (step, &p) in steps.iter().zip(pad) {
                 let mut v = step.clone();
                 data.normalizer.normalize(&mut v);
+                if source.relative_positions {
+                    for (a, s) in v.iter_mut().zip(&proprio).take(3) {
+                        *a -= f64::from(*s);
+                    }
+                }
                 data.actions.extend(v.iter().map(|&x| x as f32));
                 data.pad.push(if p { 0.0 } else { 1.0 });
             }
+            data.proprio.extend(proprio);
             let cell = ego_cells.get(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no ego image")))?;
             decode_chw(&cell.bytes, &format!("{} row {i}", source.ego_key), s, &mut data.ego)?;
             if let (Some(cells), Some(buf)) = (wrist_cells, data.wrist.as_mut()) {
@@ -281,7 +300,12 @@ mod tests {
     }
 
     fn source() -> SourceConfig {
-        SourceConfig { ego_key: "observation.images.ego".into(), wrist_key: None, gripper_key: None }
+        SourceConfig {
+            ego_key: "observation.images.ego".into(),
+            wrist_key: None,
+            gripper_key: None,
+            relative_positions: false,
+        }
     }
 
     #[test]
@@ -312,6 +336,23 @@ mod tests {
         let mut src = TrainSetSource { human: Some(data.clone()), robot: data };
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         assert_eq!(src.sample(Embodiment::Human, 4, &mut rng).unwrap().obs.batch(), 4);
+    }
+
+    #[test]
+    fn relative_positions_round_trip() {
+        let set = human_set(40, 16);
+        let c = config();
+        let abs = EmbodimentData::from_trainset(&set, Embodiment::Human, &source(), &c).unwrap();
+        let rel_source = SourceConfig { relative_positions: true, ..source() };
+        let rel = EmbodimentData::from_trainset(&set, Embodiment::Human, &rel_source, &c).unwrap();
+        let (a, r) = (abs.batch(&[3]).unwrap(), rel.batch(&[3]).unwrap());
+        for k in 0..30 {
+            let mut step: Vec<f64> = r.actions[k * 10..(k + 1) * 10].iter().map(|&v| f64::from(v)).collect();
+            to_absolute(&mut step, &r.obs.proprio);
+            for (x, y) in step.iter().zip(&a.actions[k * 10..(k + 1) * 10]) {
+                assert!((x - f64::from(*y)).abs() < 1e-5);
+            }
+        }
     }
 
     #[test]

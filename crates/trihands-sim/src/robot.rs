@@ -66,7 +66,8 @@ impl Default for RigConfig {
     fn default() -> Self {
         Self {
             ego_size: 32,
-            ego_fov_deg: 60.0,
+            // Narrow enough that a 4 cm cube covers a few pixels at 32² from the head position.
+            ego_fov_deg: 40.0,
             wrist_size: 16,
             wrist_fov_deg: 90.0,
             ego_position_m: [-0.25, 0.0, 0.55],
@@ -136,7 +137,14 @@ impl RobotRig {
                 sol.orientation_error_rad
             )));
         }
-        let executor = ExecutorConfig { execute_steps: 15, ..ExecutorConfig::default() };
+        // Closed loop, IK is warm-started from the previous step without random restarts: a target just
+        // outside the reachable set then lands on the nearest reachable pose instead of jumping to another
+        // arm configuration (which the joint-speed check would refuse anyway).
+        let executor = ExecutorConfig {
+            execute_steps: 15,
+            ik: IkConfig { restarts: 0, ..IkConfig::default() },
+            ..ExecutorConfig::default()
+        };
         Ok(Self {
             model,
             ego,
@@ -146,10 +154,11 @@ impl RobotRig {
             home_tcp,
             home_q: sol.q,
             executor,
-            // Millimetre IK residuals are far below what the policy's actions resolve.
+            // The policy's poses are resolved to about a centimetre; the arm goes to the nearest reachable
+            // pose within that (joint limits, speeds, the workspace box and per-step jumps stay strict).
             envelope: SafetyEnvelope {
-                ik_position_tolerance_m: 1e-3,
-                ik_orientation_tolerance_rad: 1e-2,
+                ik_position_tolerance_m: 1e-2,
+                ik_orientation_tolerance_rad: 0.1,
                 ..SafetyEnvelope::default()
             },
         })
@@ -294,6 +303,9 @@ pub struct EpisodeConfig {
     pub record: bool,
     /// End as soon as the success check passes.
     pub stop_on_success: bool,
+    /// How many refused chunks an episode survives: a refused chunk sends nothing, the arm holds, one step
+    /// passes and the controller is asked again. 0 ends the episode at the first refusal.
+    pub max_refusals: usize,
 }
 
 /// One recorded frame: what was observed, and what was then commanded.
@@ -318,8 +330,10 @@ pub struct EpisodeOutcome {
     pub steps: usize,
     /// Task progress at the end (m; see [`TaskWorld::progress_m`]).
     pub progress_m: f64,
-    /// Why the episode ended early, if it did (a refused chunk, an IK failure).
+    /// Why the episode ended early, or the last refusal it survived.
     pub reason: Option<String>,
+    /// Chunks the safety envelope refused.
+    pub refusals: usize,
     /// Recorded frames (when asked).
     pub frames: Vec<RecordedFrame>,
     /// The first and last observation (for reports).
@@ -365,6 +379,7 @@ pub fn run_episode(
         ChunkExecutor::new(rig.model.clone(), rig.world_from_ego, rig.executor.clone(), rig.envelope.clone());
     controller.reset(&world, rig)?;
     let mut step = 0;
+    let mut refusals = 0usize;
     let mut reason = None;
     let mut frames = Vec::new();
     let mut first = None;
@@ -382,8 +397,15 @@ pub fn run_episode(
                 break;
             }
             if let Err(e) = executor.execute_chunk(&mut driver, &ActionChunk { steps: vec![*s] }) {
+                let refused = matches!(e, trihands_robot::RobotError::Safety(_));
                 reason = Some(e.to_string());
-                break 'episode;
+                refusals += 1;
+                if !refused || refusals > config.max_refusals {
+                    break 'episode;
+                }
+                // Hold for one policy step, then ask again.
+                step += 1;
+                break;
             }
             driver.poll()?;
             let (now, world_from_tcp) = observe_state(rig, &driver)?;
@@ -408,9 +430,11 @@ pub fn run_episode(
     }
     let final_obs = observe(rig, &world, &driver, step)?.0;
     let _ = driver.shutdown();
+    let success = world.success();
     Ok(EpisodeOutcome {
         spec,
-        success: world.success(),
+        success,
+        refusals,
         steps: step,
         progress_m: world.progress_m(),
         reason,
@@ -498,7 +522,13 @@ mod tests {
         for task in TaskKind::ALL {
             let spec = EnvSpec { task, split: Split::Train, seed: 2 };
             let mut expert = ScriptedExpert::new(MotionStyle::robot_expert(), 30);
-            let cfg = EpisodeConfig { max_steps: 400, execute_steps: 1, record: true, stop_on_success: false };
+            let cfg = EpisodeConfig {
+                max_steps: 400,
+                execute_steps: 1,
+                record: true,
+                stop_on_success: false,
+                max_refusals: 0,
+            };
             let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
             assert_eq!(out.reason, None, "{task:?} after {} steps", out.steps);
             assert!(out.success, "{task:?}: progress {:.3} m after {} steps", out.progress_m, out.steps);
@@ -512,7 +542,8 @@ mod tests {
         let rig = RobotRig::new(&RigConfig::default()).unwrap();
         let spec = EnvSpec { task: TaskKind::Pick, split: Split::Train, seed: 5 };
         let mut expert = ScriptedExpert::new(MotionStyle::robot_expert(), 30);
-        let cfg = EpisodeConfig { max_steps: 60, execute_steps: 1, record: true, stop_on_success: false };
+        let cfg =
+            EpisodeConfig { max_steps: 60, execute_steps: 1, record: true, stop_on_success: false, max_refusals: 0 };
         let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let ds = write_demonstrations(std::slice::from_ref(&out), 30, &dir.path().join("demos")).unwrap();
@@ -539,7 +570,8 @@ mod tests {
         }
         let rig = RobotRig::new(&RigConfig::default()).unwrap();
         let spec = EnvSpec { task: TaskKind::Pick, split: Split::Test, seed: 0 };
-        let cfg = EpisodeConfig { max_steps: 60, execute_steps: 15, record: false, stop_on_success: true };
+        let cfg =
+            EpisodeConfig { max_steps: 60, execute_steps: 15, record: false, stop_on_success: true, max_refusals: 0 };
         let out = run_episode(&rig, spec, &mut Wild, &cfg).unwrap();
         assert!(!out.success);
         assert!(out.reason.is_some());

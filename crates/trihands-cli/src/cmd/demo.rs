@@ -29,6 +29,9 @@ pub struct DemoArgs {
     /// earlier stages wrote under --out. Default: all.
     #[arg(long = "stage", value_parser = ["geometry", "robot", "human", "policy", "eval"])]
     pub stages: Vec<String>,
+    /// Sample action chunks from zero noise (the flow's deterministic sample) instead of seeded noise.
+    #[arg(long)]
+    pub zero_noise: bool,
     /// Override the number of optimisation steps per policy.
     #[arg(long)]
     pub train_steps: Option<usize>,
@@ -55,6 +58,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         serde_json::to_string(&scale)?,
     )?;
     let mut state = DemoState { world: world::World::new(scale)?, table: None };
+    state.world.zero_noise = args.zero_noise;
     let all: [(&str, &str, StageFn); 5] = [
         ("geometry", "geometry: fisheye → extent-matched pinhole", geometry_stage),
         ("robot", "robot: scripted expert demonstrations on the simulated CAN arm → LeRobot v3.0", robot_stage),

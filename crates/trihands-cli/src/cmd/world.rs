@@ -21,7 +21,7 @@ use trihands_geometry::{CameraModel, Pose};
 use trihands_mano::ik::initial_guess;
 use trihands_mano::{IkOptions, IkSolver, IkTarget, KeypointOrder, ManoModel, tool};
 use trihands_policy::batch::{ImageBatch, Observation};
-use trihands_policy::data::{EmbodimentData, SourceConfig, TrainSetSource, proprio_vector};
+use trihands_policy::data::{EmbodimentData, SourceConfig, TrainSetSource, proprio_vector, to_absolute};
 use trihands_policy::train::StepLog;
 use trihands_policy::{Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer};
 use trihands_sim::human::{HumanRigConfig, record_human_demo};
@@ -87,6 +87,12 @@ const HUMAN_SEED: u64 = 10_000;
 const EVAL_TEST_SEED: u64 = 50_000;
 const EVAL_TRAIN_SEED: u64 = 90_000;
 const FPS: u32 = 30;
+/// Chunk positions relative to the current position (see `SourceConfig::relative_positions`). Off: the
+/// paper's absolute camera-frame positions. Tried on: the small policy's first-step error stayed at
+/// 20–27 mm either way, so the absolute form is kept.
+const RELATIVE_POSITIONS: bool = false;
+/// Refused chunks an evaluation episode survives (the arm holds one step and the policy is asked again).
+const MAX_REFUSALS: usize = 10;
 
 /// The demo's policy: the tiny test configuration with 32² ego and 16² wrist images and 10-D actions
 /// (xyz, 6-D rotation, grasp) for both embodiments.
@@ -136,6 +142,8 @@ pub struct World {
     pub policies: Vec<(String, Policy, Vec<StepLog>)>,
     /// Robot action normaliser (to decode predictions).
     pub robot_normalizer: Option<Normalizer>,
+    /// Sample chunks from zero noise (the flow's deterministic sample) instead of seeded noise.
+    pub zero_noise: bool,
 }
 
 impl World {
@@ -149,7 +157,17 @@ impl World {
             human_episodes: Vec::new(),
             policies: Vec::new(),
             robot_normalizer: None,
+            zero_noise: false,
         })
+    }
+}
+
+fn robot_source() -> SourceConfig {
+    SourceConfig {
+        ego_key: keys::EGO.into(),
+        wrist_key: Some(keys::WRIST.into()),
+        gripper_key: Some(keys::GRIPPER.into()),
+        relative_positions: RELATIVE_POSITIONS,
     }
 }
 
@@ -173,7 +191,8 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
     for spec in &specs {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xdead);
         let mut expert = ScriptedExpert::new(MotionStyle::robot_jittered(&mut rng), 30);
-        let cfg = EpisodeConfig { max_steps: 600, execute_steps: 1, record: true, stop_on_success: false };
+        let cfg =
+            EpisodeConfig { max_steps: 600, execute_steps: 1, record: true, stop_on_success: false, max_refusals: 0 };
         let outcome = run_episode(&w.rig, *spec, &mut expert, &cfg)?;
         if !outcome.success {
             bail!("the scripted expert failed {spec:?}: {:?}", outcome.reason);
@@ -448,20 +467,16 @@ pub fn train_stage(out: &Path, w: &mut World) -> Result<String> {
     }
     let robot_set = w.robot_set.as_ref().context("no robot training set")?;
     let human_set = w.human_set.as_ref().context("no human training set")?;
-    let robot = EmbodimentData::from_trainset(
-        robot_set,
-        Embodiment::Robot,
-        &SourceConfig {
-            ego_key: keys::EGO.into(),
-            wrist_key: Some(keys::WRIST.into()),
-            gripper_key: Some(keys::GRIPPER.into()),
-        },
-        &config,
-    )?;
+    let robot = EmbodimentData::from_trainset(robot_set, Embodiment::Robot, &robot_source(), &config)?;
     let human = EmbodimentData::from_trainset(
         human_set,
         Embodiment::Human,
-        &SourceConfig { ego_key: "observation.images.ego".into(), wrist_key: None, gripper_key: None },
+        &SourceConfig {
+            ego_key: "observation.images.ego".into(),
+            wrist_key: None,
+            gripper_key: None,
+            relative_positions: RELATIVE_POSITIONS,
+        },
         &config,
     )?;
     w.robot_normalizer = Some(robot.normalizer.clone());
@@ -587,13 +602,66 @@ pub struct PolicyController<'a> {
     space: ActionSpace,
     seed: u64,
     calls: u64,
+    zero_noise: bool,
 }
 
 impl<'a> PolicyController<'a> {
-    /// A controller sampling with noise seeds derived from `seed`.
-    pub fn new(policy: &'a Policy, normalizer: &'a Normalizer, seed: u64) -> Self {
-        Self { policy, normalizer, space: ActionSpace { rotation: RotationRepr::SixD }, seed, calls: 0 }
+    /// A controller sampling with noise seeds derived from `seed`, or from zero noise (the flow's
+    /// deterministic "mode" sample) when `zero_noise`.
+    pub fn new(policy: &'a Policy, normalizer: &'a Normalizer, seed: u64, zero_noise: bool) -> Self {
+        Self { policy, normalizer, space: ActionSpace { rotation: RotationRepr::SixD }, seed, calls: 0, zero_noise }
     }
+}
+
+/// Open-loop accuracy of a policy on training samples: mean position error of the first step and of the
+/// whole chunk (m) and mean rotation error of the first step (rad), after denormalisation.
+pub fn open_loop_error(
+    policy: &Policy,
+    data: &EmbodimentData,
+    normalizer: &Normalizer,
+    samples: usize,
+    zero_noise: bool,
+) -> Result<(f64, f64, f64)> {
+    let space = ActionSpace { rotation: RotationRepr::SixD };
+    let step = (data.len / samples.max(1)).max(1);
+    let indices: Vec<usize> = (0..data.len).step_by(step).take(samples).collect();
+    let batch = data.batch(&indices)?;
+    let chunk = if zero_noise {
+        let n = indices.len() * policy.config().horizon * 10;
+        policy.act_with_noise(&batch.obs, &vec![0.0; n])?
+    } else {
+        policy.act_seeded(&batch.obs, 1)?
+    };
+    let pd = policy.config().robot.proprio_dim;
+    let decode = |raw: &[f32], b: usize| -> Result<Pose> {
+        let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
+        if RELATIVE_POSITIONS {
+            to_absolute(&mut v, &batch.obs.proprio[b * pd..(b + 1) * pd]);
+        }
+        normalizer.denormalize(&mut v);
+        Ok(space.decode(&v)?.0)
+    };
+    let (h, d) = (chunk.horizon, chunk.dim);
+    let (mut first, mut all, mut rot, mut n_all) = (0.0, 0.0, 0.0, 0usize);
+    for b in 0..indices.len() {
+        for k in 0..h {
+            let o = (b * h + k) * d;
+            if batch.pad[b * h + k] == 0.0 {
+                continue;
+            }
+            let p = decode(&chunk.actions[o..o + d], b)?;
+            let t = decode(&batch.actions[o..o + d], b)?;
+            let e = (p.translation.vector - t.translation.vector).norm();
+            all += e;
+            n_all += 1;
+            if k == 0 {
+                first += e;
+                rot += p.rotation.angle_to(&t.rotation);
+            }
+        }
+    }
+    let n = indices.len().max(1) as f64;
+    Ok((first / n, all / n_all.max(1) as f64, rot / n))
 }
 
 fn chw(img: &RgbImage) -> Vec<f32> {
@@ -609,19 +677,29 @@ impl Controller for PolicyController<'_> {
     fn act(&mut self, obs: &RobotObservation) -> trihands_sim::Result<Option<Vec<trihands_robot::ActionStep>>> {
         let fail = |e: String| trihands_sim::SimError::InvalidConfig(format!("policy: {e}"));
         let state = self.space.encode(&obs.camera_from_tcp, trihands_dataset::Grasp::NoOp);
+        let proprio = proprio_vector(self.normalizer, &state, Some(obs.gripper_fraction));
         let observation = Observation {
             ego: ImageBatch { data: chw(&obs.ego), batch: 1, channels: 3, size: obs.ego.width() as usize },
             wrist: Some(ImageBatch { data: chw(&obs.wrist), batch: 1, channels: 3, size: obs.wrist.width() as usize }),
             wrist_valid: vec![true],
-            proprio: proprio_vector(self.normalizer, &state, Some(obs.gripper_fraction)),
+            proprio: proprio.clone(),
             embodiment: Embodiment::Robot,
         };
         let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);
         self.calls += 1;
-        let chunk = self.policy.act_seeded(&observation, seed).map_err(|e| fail(e.to_string()))?;
+        let chunk = if self.zero_noise {
+            let c = self.policy.config();
+            self.policy.act_with_noise(&observation, &vec![0.0; c.horizon * c.robot.action_dim])
+        } else {
+            self.policy.act_seeded(&observation, seed)
+        }
+        .map_err(|e| fail(e.to_string()))?;
         let mut steps = Vec::with_capacity(chunk.horizon);
         for raw in chunk.actions.chunks_exact(chunk.dim) {
             let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
+            if RELATIVE_POSITIONS {
+                to_absolute(&mut v, &proprio);
+            }
             self.normalizer.denormalize(&mut v);
             let (pose, grasp) = self.space.decode(&v).map_err(|e| fail(e.to_string()))?;
             let grasp = match grasp {
@@ -655,6 +733,23 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         }
     }
     let normalizer = w.robot_normalizer.as_ref().context("no robot normaliser")?;
+    // Open-loop accuracy on robot training samples: how far the sampled chunks are from the expert's.
+    let robot_set = match &w.robot_set {
+        Some(s) => s.clone(),
+        None => TrainSet::open(&out.join("datasets/robot")).context("run the robot stage first")?,
+    };
+    let robot_data =
+        EmbodimentData::from_trainset(&robot_set, Embodiment::Robot, &robot_source(), &demo_policy_config())?;
+    let mut open_loop = Vec::new();
+    for (name, policy, _) in &w.policies {
+        let (first, all, rot) = open_loop_error(policy, &robot_data, normalizer, 64, w.zero_noise)?;
+        open_loop.push(format!(
+            "{name}: first step {:.1} mm / {:.3} rad, whole chunk {:.1} mm",
+            first * 1e3,
+            rot,
+            all * 1e3
+        ));
+    }
     let mut specs = Vec::new();
     for task in TaskKind::ALL {
         specs.extend((0..w.scale.eval_test).map(|i| EnvSpec {
@@ -668,14 +763,21 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
             seed: EVAL_TRAIN_SEED + i as u64,
         }));
     }
-    let cfg = EpisodeConfig { max_steps: w.scale.max_steps, execute_steps: 15, record: false, stop_on_success: true };
+    let cfg = EpisodeConfig {
+        max_steps: w.scale.max_steps,
+        execute_steps: 15,
+        record: false,
+        stop_on_success: true,
+        max_refusals: MAX_REFUSALS,
+    };
     let mut records = Vec::new();
+    let mut refusals = 0usize;
     let mut examples: Vec<(String, EpisodeOutcome)> = Vec::new();
     for (name, policy, _) in &w.policies {
         let pb = bar(specs.len(), &format!("eval {name}"));
         for (episode, spec) in specs.iter().enumerate() {
             // Identical test episodes (environment and noise seeds) for every arm.
-            let mut ctrl = PolicyController::new(policy, normalizer, spec.seed);
+            let mut ctrl = PolicyController::new(policy, normalizer, spec.seed, w.zero_noise);
             let outcome = run_episode(&w.rig, *spec, &mut ctrl, &cfg)?;
             records.push(RolloutRecord {
                 policy: name.clone(),
@@ -685,8 +787,9 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
                 seed: spec.seed,
                 success: outcome.success,
                 steps: outcome.steps as u64,
-                reason: outcome.reason.clone(),
+                reason: if outcome.success { None } else { outcome.reason.clone() },
             });
+            refusals += outcome.refusals;
             if episode == 0 {
                 examples.push((name.clone(), outcome));
             }
@@ -721,14 +824,19 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         format!(
             "{} closed-loop episodes per policy ({} unseen test and {} training environments per task; 15 of each \
              30-step chunk executed open loop through the executor on the simulated CAN arm; an episode ends at \
-             success or after {} steps). {safety} episodes ended early because the safety envelope refused a chunk \
-             ({kinds}). \
+             success, after {} steps, or after more than {MAX_REFUSALS} refused chunks — a refused chunk sends \
+             nothing, the arm holds one step and the policy is asked again). The safety envelope refused \
+             {refusals} chunks in all; {safety} failed episodes end with a refusal ({kinds}). \
              Rollouts: `eval/rollouts.jsonl` (recompute the table with `trihands eval report eval/rollouts.jsonl`); \
-             bars: `eval/success.png`; first/last ego frames of one episode per policy: `eval/*_first_last.png`.\n",
+             bars: `eval/success.png`; first/last ego frames of one episode per policy: `eval/*_first_last.png`.  \n\
+             Open-loop error on 64 robot training samples ({} sampling; the executor refuses a first step \
+             beyond 30 mm or one needing more than 2.5 rad/s at a joint): {}.\n",
             specs.len(),
             w.scale.eval_test,
             w.scale.eval_train,
             w.scale.max_steps,
+            if w.zero_noise { "zero-noise" } else { "seeded-noise" },
+            open_loop.join("; "),
         ),
         table,
     ))
