@@ -306,6 +306,21 @@ pub struct EpisodeConfig {
     /// How many refused chunks an episode survives: a refused chunk sends nothing, the arm holds, one step
     /// passes and the controller is asked again. 0 ends the episode at the first refusal.
     pub max_refusals: usize,
+    /// Blend the first `blend_steps` poses of every chunk from the measured TCP (step k moves a fraction
+    /// (k+1)/(blend_steps+1) of the way from the measured pose to the predicted one, slerp for rotations),
+    /// so that a chunk whose start is a few centimetres off does not jump. A deployment-side filter, not part
+    /// of the policy; the safety envelope still checks every blended step. 0: execute as predicted.
+    pub blend_steps: usize,
+}
+
+/// Applies [`EpisodeConfig::blend_steps`] to a chunk.
+pub fn blend_from(camera_from_tcp: &Pose, steps: &mut [ActionStep], blend_steps: usize) {
+    for (k, s) in steps.iter_mut().take(blend_steps).enumerate() {
+        let a = (k + 1) as f64 / (blend_steps + 1) as f64;
+        let t = camera_from_tcp.translation.vector.lerp(&s.camera_from_tcp.translation.vector, a);
+        let q = camera_from_tcp.rotation.slerp(&s.camera_from_tcp.rotation, a);
+        s.camera_from_tcp = Pose::from_parts(Translation3::from(t), q);
+    }
 }
 
 /// One recorded frame: what was observed, and what was then commanded.
@@ -389,7 +404,8 @@ pub fn run_episode(
         if first.is_none() {
             first = Some(obs.clone());
         }
-        let Some(chunk) = controller.act(&obs)? else { break };
+        let Some(mut chunk) = controller.act(&obs)? else { break };
+        blend_from(&obs.camera_from_tcp, &mut chunk, config.blend_steps);
         last = Some(obs.clone());
         let mut obs = Some(obs);
         for s in chunk.iter().take(config.execute_steps.max(1)) {
@@ -542,8 +558,14 @@ mod tests {
         let rig = RobotRig::new(&RigConfig::default()).unwrap();
         let spec = EnvSpec { task: TaskKind::Pick, split: Split::Train, seed: 5 };
         let mut expert = ScriptedExpert::new(MotionStyle::robot_expert(), 30);
-        let cfg =
-            EpisodeConfig { max_steps: 60, execute_steps: 1, record: true, stop_on_success: false, max_refusals: 0 };
+        let cfg = EpisodeConfig {
+            max_steps: 60,
+            execute_steps: 1,
+            record: true,
+            stop_on_success: false,
+            max_refusals: 0,
+            blend_steps: 0,
+        };
         let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
         let dir = tempfile::tempdir().unwrap();
         let ds = write_demonstrations(std::slice::from_ref(&out), 30, &dir.path().join("demos")).unwrap();
@@ -554,6 +576,21 @@ mod tests {
         for (a, b) in row.iter().zip(&want) {
             assert!((a - f64::from(*b)).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn blending_starts_at_the_measured_pose_and_ends_at_the_prediction() {
+        let here = Pose::translation(0.0, 0.0, 0.5);
+        let there =
+            Pose::from_parts(Translation3::new(0.04, 0.0, 0.5), UnitQuaternion::from_euler_angles(0.2, 0.0, 0.0));
+        let mut steps = vec![ActionStep { camera_from_tcp: there, grasp: Grasp::Open }; 6];
+        blend_from(&here, &mut steps, 3);
+        let x: Vec<f64> = steps.iter().map(|s| s.camera_from_tcp.translation.vector.x).collect();
+        for (got, want) in x.iter().zip([0.01, 0.02, 0.03, 0.04, 0.04, 0.04]) {
+            assert!((got - want).abs() < 1e-12);
+        }
+        assert!((steps[0].camera_from_tcp.rotation.angle() - 0.05).abs() < 1e-9);
+        assert_eq!(steps[5].camera_from_tcp, there);
     }
 
     #[test]
@@ -570,8 +607,14 @@ mod tests {
         }
         let rig = RobotRig::new(&RigConfig::default()).unwrap();
         let spec = EnvSpec { task: TaskKind::Pick, split: Split::Test, seed: 0 };
-        let cfg =
-            EpisodeConfig { max_steps: 60, execute_steps: 15, record: false, stop_on_success: true, max_refusals: 0 };
+        let cfg = EpisodeConfig {
+            max_steps: 60,
+            execute_steps: 15,
+            record: false,
+            stop_on_success: true,
+            max_refusals: 0,
+            blend_steps: 0,
+        };
         let out = run_episode(&rig, spec, &mut Wild, &cfg).unwrap();
         assert!(!out.success);
         assert!(out.reason.is_some());

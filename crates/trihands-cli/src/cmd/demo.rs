@@ -32,6 +32,10 @@ pub struct DemoArgs {
     /// Sample action chunks from zero noise (the flow's deterministic sample) instead of seeded noise.
     #[arg(long)]
     pub zero_noise: bool,
+    /// Blend the first N steps of every chunk from the arm's measured pose before the executor checks
+    /// them (0: execute chunks as predicted; the safety envelope still checks every step).
+    #[arg(long, default_value_t = 0)]
+    pub blend_steps: usize,
     /// Override the number of optimisation steps per policy.
     #[arg(long)]
     pub train_steps: Option<usize>,
@@ -59,6 +63,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     )?;
     let mut state = DemoState { world: world::World::new(scale)?, table: None };
     state.world.zero_noise = args.zero_noise;
+    state.world.blend_steps = args.blend_steps;
     let all: [(&str, &str, StageFn); 5] = [
         ("geometry", "geometry: fisheye → extent-matched pinhole", geometry_stage),
         ("robot", "robot: scripted expert demonstrations on the simulated CAN arm → LeRobot v3.0", robot_stage),

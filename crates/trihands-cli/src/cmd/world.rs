@@ -144,6 +144,8 @@ pub struct World {
     pub robot_normalizer: Option<Normalizer>,
     /// Sample chunks from zero noise (the flow's deterministic sample) instead of seeded noise.
     pub zero_noise: bool,
+    /// Blend the first steps of each chunk from the measured pose (see `EpisodeConfig::blend_steps`).
+    pub blend_steps: usize,
 }
 
 impl World {
@@ -158,6 +160,7 @@ impl World {
             policies: Vec::new(),
             robot_normalizer: None,
             zero_noise: false,
+            blend_steps: 0,
         })
     }
 }
@@ -191,8 +194,14 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
     for spec in &specs {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xdead);
         let mut expert = ScriptedExpert::new(MotionStyle::robot_jittered(&mut rng), 30);
-        let cfg =
-            EpisodeConfig { max_steps: 600, execute_steps: 1, record: true, stop_on_success: false, max_refusals: 0 };
+        let cfg = EpisodeConfig {
+            max_steps: 600,
+            execute_steps: 1,
+            record: true,
+            stop_on_success: false,
+            max_refusals: 0,
+            blend_steps: 0,
+        };
         let outcome = run_episode(&w.rig, *spec, &mut expert, &cfg)?;
         if !outcome.success {
             bail!("the scripted expert failed {spec:?}: {:?}", outcome.reason);
@@ -769,6 +778,7 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         record: false,
         stop_on_success: true,
         max_refusals: MAX_REFUSALS,
+        blend_steps: w.blend_steps,
     };
     let mut records = Vec::new();
     let mut refusals = 0usize;
@@ -829,12 +839,14 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
              {refusals} chunks in all; {safety} failed episodes end with a refusal ({kinds}). \
              Rollouts: `eval/rollouts.jsonl` (recompute the table with `trihands eval report eval/rollouts.jsonl`); \
              bars: `eval/success.png`; first/last ego frames of one episode per policy: `eval/*_first_last.png`.  \n\
+             Chunk blending from the measured pose: {} steps.  \n\
              Open-loop error on 64 robot training samples ({} sampling; the executor refuses a first step \
              beyond 30 mm or one needing more than 2.5 rad/s at a joint): {}.\n",
             specs.len(),
             w.scale.eval_test,
             w.scale.eval_train,
             w.scale.max_steps,
+            w.blend_steps,
             if w.zero_noise { "zero-noise" } else { "seeded-noise" },
             open_loop.join("; "),
         ),
