@@ -544,6 +544,7 @@ mod tests {
                 record: true,
                 stop_on_success: false,
                 max_refusals: 0,
+                blend_steps: 0,
             };
             let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
             assert_eq!(out.reason, None, "{task:?} after {} steps", out.steps);
