@@ -239,6 +239,8 @@ pub struct ScriptedExpert {
     /// The motion style of the current episode.
     pub style: MotionStyle,
     plan: Option<ToolTrajectory>,
+    /// The plan's latched grasp commands, computed once per episode.
+    grasps: Vec<Grasp>,
     camera_from_world: Pose,
     horizon: usize,
 }
@@ -246,7 +248,7 @@ pub struct ScriptedExpert {
 impl ScriptedExpert {
     /// An expert with a fixed style that outputs `horizon`-step chunks.
     pub fn new(style: MotionStyle, horizon: usize) -> Self {
-        Self { style, plan: None, camera_from_world: Pose::identity(), horizon: horizon.max(1) }
+        Self { style, plan: None, grasps: Vec::new(), camera_from_world: Pose::identity(), horizon: horizon.max(1) }
     }
 }
 
@@ -270,6 +272,7 @@ impl Controller for ScriptedExpert {
     fn reset(&mut self, world: &TaskWorld, rig: &RobotRig) -> Result<()> {
         let mut w = world.clone();
         let (traj, _) = w.demonstrate(&rig.home_tcp, &self.style, rig.executor.policy_rate_hz.round() as u32)?;
+        self.grasps = latched_grasps(&traj);
         self.plan = Some(traj);
         self.camera_from_world = rig.world_from_ego.inverse();
         Ok(())
@@ -280,11 +283,10 @@ impl Controller for ScriptedExpert {
         if obs.step >= plan.len() {
             return Ok(None);
         }
-        let grasps = latched_grasps(plan);
         let steps = (obs.step..(obs.step + self.horizon))
             .map(|t| {
                 let t = t.min(plan.len() - 1);
-                ActionStep { camera_from_tcp: self.camera_from_world * plan.world_from_tool[t], grasp: grasps[t] }
+                ActionStep { camera_from_tcp: self.camera_from_world * plan.world_from_tool[t], grasp: self.grasps[t] }
             })
             .collect();
         Ok(Some(steps))
@@ -398,7 +400,6 @@ pub fn run_episode(
     let mut reason = None;
     let mut frames = Vec::new();
     let mut first = None;
-    let mut last = None;
     'episode: while step < config.max_steps {
         let (obs, _) = observe(rig, &world, &driver, step)?;
         if first.is_none() {
@@ -406,7 +407,6 @@ pub fn run_episode(
         }
         let Some(mut chunk) = controller.act(&obs)? else { break };
         blend_from(&obs.camera_from_tcp, &mut chunk, config.blend_steps);
-        last = Some(obs.clone());
         let mut obs = Some(obs);
         for s in chunk.iter().take(config.execute_steps.max(1)) {
             if step >= config.max_steps {
@@ -455,7 +455,7 @@ pub fn run_episode(
         progress_m: world.progress_m(),
         reason,
         frames,
-        first_last: first.map(|f| (f, last.map_or(final_obs.clone(), |_| final_obs))),
+        first_last: first.map(|f| (f, final_obs)),
     })
 }
 

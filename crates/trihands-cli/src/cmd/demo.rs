@@ -3,7 +3,7 @@
 //! the library (see `examples/`).
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -14,7 +14,7 @@ use trihands_geometry::undistort::{Interpolation, RemapTable};
 use trihands_geometry::{CameraModel, Fisheye624, ImageSize, Pinhole};
 use trihands_sim::rollout::SuccessTable;
 
-use crate::cmd::world;
+use crate::cmd::world::{self, save_png};
 
 /// Arguments of `trihands demo`.
 #[derive(clap::Args, Debug)]
@@ -274,10 +274,4 @@ fn geometry_stage(args: &DemoArgs, _state: &mut DemoState) -> Result<String> {
         matched.fy,
         wide.fy,
     ))
-}
-
-fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
-    let mut bytes = Vec::new();
-    image.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)?;
-    crate::cmd::write_atomic(path, &bytes)
 }

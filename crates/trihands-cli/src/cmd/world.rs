@@ -117,7 +117,8 @@ fn bar(len: usize, what: &str) -> ProgressBar {
     b
 }
 
-fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
+/// Writes a PNG atomically.
+pub(crate) fn save_png(image: &RgbImage, path: &Path) -> Result<()> {
     let bytes = trihands_dataset::image::encode_png(image)?;
     crate::cmd::write_atomic(path, &bytes)
 }
@@ -136,8 +137,6 @@ pub struct World {
     pub robot_set: Option<TrainSet>,
     /// Human training set.
     pub human_set: Option<TrainSet>,
-    /// Human episodes (for the report).
-    pub human_episodes: Vec<HumanEpisode>,
     /// Trained policies by arm name.
     pub policies: Vec<(String, Policy, Vec<StepLog>)>,
     /// Robot action normaliser (to decode predictions).
@@ -156,7 +155,6 @@ impl World {
             scale,
             robot_set: None,
             human_set: None,
-            human_episodes: Vec::new(),
             policies: Vec::new(),
             robot_normalizer: None,
             zero_noise: false,
@@ -459,7 +457,6 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
         size.width,
         matched.fx,
     );
-    w.human_episodes = episodes;
     w.human_set = Some(set);
     Ok(msg)
 }
@@ -622,6 +619,21 @@ impl<'a> PolicyController<'a> {
     }
 }
 
+/// Samples a chunk for `obs` from zero noise (the flow's deterministic sample) or from noise seeded by `seed`.
+fn sample_chunk(
+    policy: &Policy,
+    obs: &Observation,
+    zero_noise: bool,
+    seed: u64,
+) -> trihands_policy::Result<trihands_policy::ActionChunk> {
+    if zero_noise {
+        let c = policy.config();
+        policy.act_with_noise(obs, &vec![0.0; obs.batch() * c.horizon * c.dims(obs.embodiment).action_dim])
+    } else {
+        policy.act_seeded(obs, seed)
+    }
+}
+
 /// Open-loop accuracy of a policy on training samples: mean position error of the first step and of the
 /// whole chunk (m) and mean rotation error of the first step (rad), after denormalisation.
 pub fn open_loop_error(
@@ -635,12 +647,7 @@ pub fn open_loop_error(
     let step = (data.len / samples.max(1)).max(1);
     let indices: Vec<usize> = (0..data.len).step_by(step).take(samples).collect();
     let batch = data.batch(&indices)?;
-    let chunk = if zero_noise {
-        let n = indices.len() * policy.config().horizon * 10;
-        policy.act_with_noise(&batch.obs, &vec![0.0; n])?
-    } else {
-        policy.act_seeded(&batch.obs, 1)?
-    };
+    let chunk = sample_chunk(policy, &batch.obs, zero_noise, 1)?;
     let pd = policy.config().robot.proprio_dim;
     let decode = |raw: &[f32], b: usize| -> Result<Pose> {
         let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
@@ -696,13 +703,7 @@ impl Controller for PolicyController<'_> {
         };
         let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);
         self.calls += 1;
-        let chunk = if self.zero_noise {
-            let c = self.policy.config();
-            self.policy.act_with_noise(&observation, &vec![0.0; c.horizon * c.robot.action_dim])
-        } else {
-            self.policy.act_seeded(&observation, seed)
-        }
-        .map_err(|e| fail(e.to_string()))?;
+        let chunk = sample_chunk(self.policy, &observation, self.zero_noise, seed).map_err(|e| fail(e.to_string()))?;
         let mut steps = Vec::with_capacity(chunk.horizon);
         for raw in chunk.actions.chunks_exact(chunk.dim) {
             let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
