@@ -9,7 +9,7 @@
 //! * [`DltSolver::Eigen`]: symmetric eigen-decomposition of the 4×4 normal matrix `M = AᵀA`.
 //! * [`DltSolver::InverseIteration`] (default): inverse iteration on `M` (shift 0, a 1e-14·tr(M) ridge so
 //!   the Cholesky factor exists when the views agree exactly), started at the inhomogeneous solution
-//!   `X̃₄ = 1`. Its contraction per step is λ₁/λ₂, tiny for triangulation, so 2–3 steps reach the
+//!   `X̃₄ = 1` (which is `M⁻¹e₄` up to scale). Its contraction per step is λ₁/λ₂, tiny for triangulation, so 2–3 steps reach the
 //!   machine-precision eigenvector. Falls back to `Eigen` if the factorisation fails or it does not converge.
 //!
 //! Because `M` is a sum of per-view terms, a camera-subset search builds each view's 4×4 term once
@@ -99,19 +99,18 @@ fn inverse_iteration(m: &Matrix4<f64>) -> Option<Vector4<f64>> {
     let ridge = 1e-14 * m.trace().max(f64::MIN_POSITIVE);
     let shifted = m + Matrix4::identity() * ridge;
     let chol = shifted.cholesky()?;
-    // Start at the inhomogeneous solution (X̃₄ = 1): solve M₃₃ x = −m₃₄.
-    let m3 = m.fixed_view::<3, 3>(0, 0).into_owned();
-    let rhs = -m.fixed_view::<3, 1>(0, 3).into_owned();
-    let mut v = match m3.cholesky() {
-        Some(c) => {
-            let x = c.solve(&rhs);
-            Vector4::new(x.x, x.y, x.z, 1.0)
-        }
-        None => Vector4::new(0.0, 0.0, 0.0, 1.0),
-    };
-    v.normalize_mut();
-    // Converges by λ₁/λ₂ per step: 2–3 steps normally, more when a gross outlier makes the two smallest
-    // eigenvalues comparable.
+    // Start at the inhomogeneous solution (X̃₄ = 1): with M₃₃x = −m₃₄, M·(x, 1) = s·e₄ for the Schur complement
+    // s, so M⁻¹e₄ is that solution up to scale — one solve with the factor already at hand.
+    let mut v = chol.solve(&Vector4::new(0.0, 0.0, 0.0, 1.0));
+    let norm = v.norm();
+    if !(norm.is_finite() && norm > 0.0) {
+        return None;
+    }
+    v /= norm;
+    // Converges linearly by ρ = λ₁/λ₂ per step: 2–3 steps normally, more when a gross outlier makes the two
+    // smallest eigenvalues comparable. The error left after a step of length e is about e·ρ/(1 − ρ), with ρ
+    // estimated from the last two step lengths, so iteration stops once that is below 1e-15.
+    let mut previous = f64::INFINITY;
     for _ in 0..200 {
         let mut w = chol.solve(&v);
         let norm = w.norm();
@@ -122,11 +121,13 @@ fn inverse_iteration(m: &Matrix4<f64>) -> Option<Vector4<f64>> {
         if w.dot(&v) < 0.0 {
             w = -w;
         }
-        let change = (w - v).norm_squared();
+        let step = (w - v).norm();
         v = w;
-        if change < 1e-30 {
+        let rho = step / previous;
+        if step < 1e-15 || (previous.is_finite() && rho < 0.5 && step * rho / (1.0 - rho) < 1e-15) {
             return Some(v);
         }
+        previous = step;
     }
     None
 }

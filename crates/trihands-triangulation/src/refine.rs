@@ -88,10 +88,50 @@ pub fn huber_cost(views: &[PixelView<'_>], point: &Vector3<f64>, delta: f64) -> 
     cost
 }
 
+/// A view with its pose as a rotation matrix and translation: the LM loop transforms the point many times,
+/// and a matrix product is cheaper than rotating by the quaternion every time.
+struct MatrixView<'a> {
+    camera: &'a AnyCamera,
+    rotation: Matrix3<f64>,
+    translation: Vector3<f64>,
+    pixel: Vector2<f64>,
+}
+
+impl MatrixView<'_> {
+    fn to_camera(&self, point: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * point + self.translation
+    }
+}
+
+/// [`huber_cost`] over matrix views.
+fn matrix_cost(views: &[MatrixView<'_>], point: &Vector3<f64>, delta: f64) -> f64 {
+    let mut cost = 0.0;
+    for v in views {
+        match v.camera.project(&v.to_camera(point)) {
+            Some(px) => {
+                let r = px - v.pixel;
+                cost += huber(r.x, delta) + huber(r.y, delta);
+            }
+            None => return f64::INFINITY,
+        }
+    }
+    cost
+}
+
 /// Refines `start` by LM on the component-wise Huber cost (see the module docs).
 pub fn refine_point(views: &[PixelView<'_>], start: &Vector3<f64>, options: &HuberOptions) -> Refined {
     let delta = options.delta_px;
-    let initial_cost = huber_cost(views, start, delta);
+    let views: Vec<MatrixView<'_>> = views
+        .iter()
+        .map(|v| MatrixView {
+            camera: v.camera,
+            rotation: *v.camera_from_world.rotation.to_rotation_matrix().matrix(),
+            translation: v.camera_from_world.translation.vector,
+            pixel: v.pixel,
+        })
+        .collect();
+    let views = views.as_slice();
+    let initial_cost = matrix_cost(views, start, delta);
     let mut out = Refined { point: *start, initial_cost, final_cost: initial_cost, iterations: 0 };
     if !initial_cost.is_finite() || views.len() < 2 || delta.is_nan() || delta <= 0.0 {
         return out;
@@ -108,14 +148,12 @@ pub fn refine_point(views: &[PixelView<'_>], start: &Vector3<f64>, options: &Hub
         let mut h_exact = Matrix3::<f64>::zeros();
         let mut g = Vector3::<f64>::zeros();
         for v in views {
-            let rot = v.camera_from_world.rotation.to_rotation_matrix();
-            let pc = v.camera_from_world * nalgebra::Point3::from(x);
-            let Some((px, jp)) = v.camera.project_with_jacobian(&pc.coords) else {
+            let Some((px, jp)) = v.camera.project_with_jacobian(&v.to_camera(&x)) else {
                 out.point = x;
                 out.final_cost = cost;
                 return out;
             };
-            let j = jp * rot.matrix();
+            let j = jp * v.rotation;
             let r = px - v.pixel;
             for k in 0..2 {
                 let rk = r[k];
@@ -131,24 +169,37 @@ pub fn refine_point(views: &[PixelView<'_>], start: &Vector3<f64>, options: &Hub
                 }
             }
         }
+        // Converged when even the reweighted model (a majoriser, so its prediction is a safe bound on what a step
+        // can gain) predicts a decrease below the tolerance: trying damped steps there only burns cost
+        // evaluations on rounding noise.
+        if let Some(c) = h_irls.cholesky() {
+            let predicted = 0.5 * g.dot(&c.solve(&g));
+            // NaN predictions also stop.
+            if predicted.is_nan() || predicted <= options.cost_tolerance * cost {
+                break;
+            }
+        }
         let scale = Vector3::new(h_irls[(0, 0)], h_irls[(1, 1)], h_irls[(2, 2)]).map(|d| d.max(1e-12));
         let mut accepted = None;
         while accepted.is_none() && lambda < 1e12 {
-            for h in [&h_exact, &h_irls] {
+            for (exact, h) in [(true, &h_exact), (false, &h_irls)] {
                 let mut a = *h;
                 for d in 0..3 {
                     a[(d, d)] += lambda * scale[d];
                 }
                 let Some(step) = a.cholesky().map(|c| -c.solve(&g)) else { continue };
                 let trial = x + step;
-                let trial_cost = huber_cost(views, &trial, delta);
+                let trial_cost = matrix_cost(views, &trial, delta);
                 if trial_cost < cost {
-                    // Extrapolate along an accepted step while that keeps lowering the cost: the reweighted model
-                    // is conservative along the flat valleys that outlier views create.
+                    let predicted = -(g.dot(&step) + 0.5 * step.dot(&(h * step)));
                     let (mut best, mut best_cost, mut len) = (trial, trial_cost, step);
-                    for _ in 0..30 {
+                    // Extrapolate along an accepted step while that keeps lowering the cost: the reweighted model
+                    // is conservative along the flat valleys that outlier views create. An exact-model step that
+                    // gained what its model predicted is a Newton step and needs no extrapolation.
+                    let newton_like = exact && cost - trial_cost >= 0.5 * predicted;
+                    for _ in 0..if newton_like { 0 } else { 30 } {
                         let further = best + len;
-                        let c = huber_cost(views, &further, delta);
+                        let c = matrix_cost(views, &further, delta);
                         if c.is_nan() || c >= best_cost {
                             break;
                         }

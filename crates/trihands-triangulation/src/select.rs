@@ -266,76 +266,177 @@ fn required(fraction: f64, n: usize) -> usize {
     ((fraction * n as f64) - 1e-9).ceil().max(0.0) as usize
 }
 
-#[allow(clippy::needless_range_loop)]
-fn evaluate(cams: &[PreparedCamera<'_>], mask: u32, cfg: &SelectionConfig) -> Candidate {
-    let mut points = [None; NUM_JOINTS];
-    let mut pass = [false; NUM_JOINTS];
-    let mut joint_pass = 0usize;
-    let mut joint_den = 0usize;
-    let mut obs_pass = 0usize;
-    let mut obs_den = 0usize;
-    let mut cam_pass = [0usize; MAX_CAMERAS];
-    let mut cam_den = [0usize; MAX_CAMERAS];
-    let mut err_sum = 0.0;
-    let mut err_n = 0usize;
-    let members = || (0..cams.len()).filter(move |&k| mask & (1 << k) != 0);
-    for j in 0..NUM_JOINTS {
-        let mut m = nalgebra::Matrix4::zeros();
-        let mut n = 0;
-        for k in members() {
-            if let Some(t) = &cams[k].terms[j] {
-                m += t.0;
-                n += 1;
+/// How many failures a subset may have before it is invalid, per counting rule: the denominators are known
+/// before any DLT runs (they depend only on which subset cameras observe each joint), so a subset can be
+/// rejected at the first failure over budget. Only valid subsets are ever chosen, so stopping early on the
+/// others changes no result.
+struct FailureBudget {
+    joints: usize,
+    observations: usize,
+    cameras: [usize; MAX_CAMERAS],
+}
+
+fn allowed(fraction: f64, den: usize) -> usize {
+    den - required(fraction, den).min(den)
+}
+
+/// The budget of `mask`, or `None` when the rule already fails (an empty denominator).
+fn failure_budget(
+    cams: &[PreparedCamera<'_>],
+    mask: u32,
+    observed: &[u32; NUM_JOINTS],
+    cfg: &SelectionConfig,
+) -> Option<FailureBudget> {
+    let f = cfg.min_joint_fraction;
+    let (mut joints, mut observations) = (0usize, 0usize);
+    let mut cameras = [0usize; MAX_CAMERAS];
+    for obs in observed {
+        let seen = obs & mask;
+        let n = seen.count_ones() as usize;
+        if n < 2 && !cfg.untriangulable_joint_fails {
+            continue;
+        }
+        joints += 1;
+        observations += n;
+        if cfg.counting == InlierCounting::PerCamera {
+            for (k, c) in cameras.iter_mut().enumerate().take(cams.len()) {
+                *c += usize::from(seen & (1 << k) != 0);
             }
         }
-        let point = if n >= 2 { triangulate_normal(&m, cfg.dlt) } else { None };
-        let Some(x) = point else {
-            if cfg.untriangulable_joint_fails || n >= 2 {
-                joint_den += 1;
-                for k in members() {
-                    if cams[k].pixels[j].is_some() {
-                        cam_den[k] += 1;
-                        obs_den += 1;
-                    }
+    }
+    let budget = match cfg.counting {
+        InlierCounting::PerJoint if joints == 0 => return None,
+        InlierCounting::Pooled if observations == 0 => return None,
+        InlierCounting::PerJoint => {
+            FailureBudget { joints: allowed(f, joints), observations: usize::MAX, cameras: [usize::MAX; MAX_CAMERAS] }
+        }
+        InlierCounting::Pooled => FailureBudget {
+            joints: usize::MAX,
+            observations: allowed(f, observations),
+            cameras: [usize::MAX; MAX_CAMERAS],
+        },
+        InlierCounting::PerCamera => {
+            let mut out = [usize::MAX; MAX_CAMERAS];
+            for k in (0..cams.len()).filter(|&k| mask & (1 << k) != 0) {
+                if cameras[k] == 0 {
+                    return None;
                 }
+                out[k] = allowed(f, cameras[k]);
+            }
+            FailureBudget { joints: usize::MAX, observations: usize::MAX, cameras: out }
+        }
+    };
+    Some(budget)
+}
+
+fn invalid(mask: u32) -> Candidate {
+    Candidate { mask, valid: false, mean_error: f64::INFINITY, points: [None; NUM_JOINTS], pass: [false; NUM_JOINTS] }
+}
+
+/// Triangulates every joint of subset `mask` and applies the reprojection rule, stopping as soon as the
+/// subset is known to be invalid. Joints are visited in `order` (those that failed in earlier subsets of the
+/// hand first, so an invalid subset is caught after few DLTs); the joints found failing are added to
+/// `failed`. The order cannot change a result: validity is a count, and the mean error is summed per joint
+/// in joint order.
+#[allow(clippy::needless_range_loop)]
+fn evaluate(
+    cams: &[PreparedCamera<'_>],
+    mask: u32,
+    observed: &[u32; NUM_JOINTS],
+    order: &[usize; NUM_JOINTS],
+    failed: &mut u32,
+    cfg: &SelectionConfig,
+) -> Candidate {
+    let Some(mut budget) = failure_budget(cams, mask, observed, cfg) else { return invalid(mask) };
+    let mut points = [None; NUM_JOINTS];
+    let mut pass = [false; NUM_JOINTS];
+    let mut joint_err = [0.0; NUM_JOINTS];
+    let mut err_n = 0usize;
+    // Spends one failure of a budget; false once it is overdrawn.
+    let spend = |left: &mut usize| match left.checked_sub(1) {
+        Some(l) => {
+            *left = l;
+            true
+        }
+        None => false,
+    };
+    for &j in order {
+        let seen = observed[j] & mask;
+        let n = seen.count_ones();
+        if n < 2 && !cfg.untriangulable_joint_fails {
+            continue;
+        }
+        let point = if n >= 2 {
+            let mut m = nalgebra::Matrix4::zeros();
+            for k in 0..cams.len() {
+                if seen & (1 << k) != 0
+                    && let Some(t) = &cams[k].terms[j]
+                {
+                    m += t.0;
+                }
+            }
+            triangulate_normal(&m, cfg.dlt)
+        } else {
+            None
+        };
+        let Some(x) = point else {
+            // Every observation of an untriangulable joint fails.
+            *failed |= 1 << j;
+            let mut ok = spend(&mut budget.joints);
+            for k in 0..cams.len() {
+                if seen & (1 << k) != 0 {
+                    ok &= spend(&mut budget.observations) && spend(&mut budget.cameras[k]);
+                }
+            }
+            if !ok {
+                return invalid(mask);
             }
             continue;
         };
         points[j] = Some(x);
-        joint_den += 1;
         let mut all_ok = true;
-        for k in members() {
+        let xh = x.push(1.0);
+        for k in 0..cams.len() {
+            if seen & (1 << k) == 0 {
+                continue;
+            }
             let c = &cams[k];
             let Some(obs) = c.pixels[j] else { continue };
-            let pc = c.projection * x.push(1.0);
-            let err = c.camera.project(&pc).map_or(f64::INFINITY, |px| (px - obs).norm());
-            let ok = err <= c.threshold;
-            all_ok &= ok;
-            cam_den[k] += 1;
-            obs_den += 1;
-            if ok {
-                cam_pass[k] += 1;
-                obs_pass += 1;
-            }
-            if err.is_finite() {
-                err_sum += err;
-                err_n += 1;
+            let err = c.camera.project(&(c.projection * xh)).map_or(f64::INFINITY, |px| (px - obs).norm());
+            if err <= c.threshold {
+                joint_err[j] += err;
             } else {
-                err_sum += 1e6;
-                err_n += 1;
+                all_ok = false;
+                *failed |= 1 << j;
+                if !(spend(&mut budget.observations) && spend(&mut budget.cameras[k])) {
+                    return invalid(mask);
+                }
+                joint_err[j] += if err.is_finite() { err } else { 1e6 };
             }
+            err_n += 1;
+        }
+        if !all_ok && !spend(&mut budget.joints) {
+            return invalid(mask);
         }
         pass[j] = all_ok;
-        joint_pass += usize::from(all_ok);
     }
-    let f = cfg.min_joint_fraction;
-    let valid = match cfg.counting {
-        InlierCounting::PerJoint => joint_den > 0 && joint_pass >= required(f, joint_den),
-        InlierCounting::Pooled => obs_den > 0 && obs_pass >= required(f, obs_den),
-        InlierCounting::PerCamera => members().all(|k| cam_den[k] > 0 && cam_pass[k] >= required(f, cam_den[k])),
-    };
-    let mean_error = if err_n > 0 { err_sum / err_n as f64 } else { f64::INFINITY };
-    Candidate { mask, valid, mean_error, points, pass }
+    let mean_error = if err_n > 0 { joint_err.iter().sum::<f64>() / err_n as f64 } else { f64::INFINITY };
+    Candidate { mask, valid: true, mean_error, points, pass }
+}
+
+/// Moves the joints in `failed` to the front of `order`, keeping the relative order of both groups.
+fn failed_first(order: &mut [usize; NUM_JOINTS], failed: u32) {
+    let mut out = [0usize; NUM_JOINTS];
+    let mut n = 0;
+    for want_failed in [true, false] {
+        for &j in order.iter() {
+            if (failed & (1 << j) != 0) == want_failed {
+                out[n] = j;
+                n += 1;
+            }
+        }
+    }
+    *order = out;
 }
 
 fn better(a: &Candidate, b: &Candidate, tie: TieBreak) -> bool {
@@ -393,15 +494,29 @@ pub fn triangulate_hand(
     if n < cfg.min_cameras {
         return Ok(HandOutcome::Dropped(DropReason::TooFewCameras));
     }
+    // Per joint, the (local) cameras that observe it.
+    let mut observed = [0u32; NUM_JOINTS];
+    for (k, c) in prepared.iter().enumerate() {
+        for (j, o) in observed.iter_mut().enumerate() {
+            if c.terms[j].is_some() {
+                *o |= 1 << k;
+            }
+        }
+    }
     let mut best: Option<Candidate> = None;
     let mut evaluated = 0;
+    let mut order: [usize; NUM_JOINTS] = std::array::from_fn(|j| j);
     'sizes: for size in (cfg.min_cameras..=n).rev() {
         for rest in 0u32..(1 << (n - 1)) {
             let mask = (rest << 1) | 1;
             if mask.count_ones() as usize != size {
                 continue;
             }
-            let cand = evaluate(&prepared, mask, cfg);
+            let mut failed = 0;
+            let cand = evaluate(&prepared, mask, &observed, &order, &mut failed, cfg);
+            if failed != 0 {
+                failed_first(&mut order, failed);
+            }
             evaluated += 1;
             if cand.valid && best.as_ref().is_none_or(|b| better(&cand, b, cfg.tie_break)) {
                 best = Some(cand);

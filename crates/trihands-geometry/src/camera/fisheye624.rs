@@ -123,12 +123,13 @@ impl Fisheye624 {
 
     fn within_valid_radius(&self, pixel: &Vector2<f64>) -> bool {
         let (cx, cy) = self.principal_point();
-        self.params.valid_radius.is_none_or(|r| (pixel.x - cx).hypot(pixel.y - cy) <= r)
+        let (dx, dy) = (pixel.x - cx, pixel.y - cy);
+        self.params.valid_radius.is_none_or(|r| dx * dx + dy * dy <= r * r)
     }
 
     fn project_unchecked_radius(&self, p: &Vector3<f64>) -> Option<(Vector2<f64>, Matrix2x3<f64>)> {
-        let angle = p.x.hypot(p.y).atan2(p.z);
-        if !at_most(angle, self.max_theta) || !is_positive(p.z) {
+        // max_theta < 90°, so only z > 0 can be valid, and there the angle is atan(|(x, y)|/z).
+        if !is_positive(p.z) || !at_most((p.x * p.x + p.y * p.y).sqrt().atan2(p.z), self.max_theta) {
             return None;
         }
         let k = self.radial_coefficients();
@@ -151,13 +152,17 @@ impl CameraModel for Fisheye624 {
     fn project(&self, p: &Vector3<f64>) -> Option<Vector2<f64>> {
         // The same arithmetic as `project_with_jacobian`, without the Jacobian (undistortion maps project
         // millions of points).
-        let angle = p.x.hypot(p.y).atan2(p.z);
-        if !at_most(angle, self.max_theta) || !is_positive(p.z) {
+        // max_theta < 90°, so only z > 0 can be valid, and there the angle is atan(|(x, y)|/z).
+        if !is_positive(p.z) {
             return None;
         }
         let (a, b) = (p.x / p.z, p.y / p.z);
         let r = (a * a + b * b).sqrt();
-        let sigma = if r * r < 1e-16 { 1.0 } else { radial(&self.radial_coefficients(), r.atan()) / r };
+        let theta = r.atan();
+        if !at_most(theta, self.max_theta) {
+            return None;
+        }
+        let sigma = if r * r < 1e-16 { 1.0 } else { radial(&self.radial_coefficients(), theta) / r };
         let (xr, yr) = (sigma * a, sigma * b);
         let pp = &self.params.params;
         let (p0, p1, s0, s1, s2, s3) = (pp[9], pp[10], pp[11], pp[12], pp[13], pp[14]);

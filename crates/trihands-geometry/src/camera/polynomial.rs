@@ -60,17 +60,25 @@ pub(crate) fn invert_radial(k: &[f64], target: f64, theta_max: f64) -> Option<f6
     let mut theta = target.min(theta_max);
     for _ in 0..100 {
         let f = radial(k, theta) - target;
+        if f == 0.0 {
+            return Some(theta);
+        }
         if f > 0.0 {
             hi = theta;
         } else {
             lo = theta;
         }
-        let df = radial_derivative(k, theta);
-        let mut next = theta - f / df;
-        if next <= lo || next >= hi || !next.is_finite() {
+        let step = f / radial_derivative(k, theta);
+        // Test convergence before the bracket: at the last ulps a Newton step can land on a bracket end, and
+        // bisecting there would throw the converged root away.
+        if step.abs() <= 1e-15 * theta.max(1e-300) {
+            return Some((theta - step).clamp(0.0, theta_max));
+        }
+        let mut next = theta - step;
+        if !(next > lo && next < hi) {
             next = 0.5 * (lo + hi);
         }
-        if (next - theta).abs() <= 1e-15 * theta.max(1e-300) || hi - lo <= 1e-16 {
+        if hi - lo <= 1e-16 {
             return Some(next);
         }
         theta = next;
