@@ -8,6 +8,11 @@
 //! and the human terms by `(N_R + N_H) / N_H` when `B_H = B_R` ([`BalancedSampler::equivalent_loss_weights`]).
 //! [`UniformSampler`] is that concatenation baseline. Both are deterministic given the seed.
 //!
+//! Both draw from explicit lists of sample indices when built with `with_indices` (or
+//! [`BalancedSampler::from_filters`]): that is how samples dropped by the percentile filter
+//! ([`crate::trainset::TrainSet::sample_filter`], `OutlierMode::Drop`) never reach a batch. `new(n, …)` is
+//! the same as `with_indices(0..n, …)`, draw for draw.
+//!
 //! [`PrefetchLoader`] runs a user function that turns a batch of sample ids into a batch (decoding, image
 //! augmentation…) on worker threads, keeps up to `prefetch` batches ready, and yields them in sampler order.
 
@@ -22,6 +27,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{DatasetError, Result};
+use crate::trainset::SampleFilter;
 
 /// Which embodiment a sample comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -48,7 +54,7 @@ pub trait Sampler: Send {
     fn next_batch(&mut self) -> Vec<SampleId>;
 }
 
-/// An endless seeded permutation walker over `0..n`.
+/// An endless seeded permutation walker over a list of ids (`0..n` for the plain constructors).
 #[derive(Clone, Debug)]
 struct Epochs {
     order: Vec<usize>,
@@ -57,8 +63,8 @@ struct Epochs {
 }
 
 impl Epochs {
-    fn new(n: usize, rng: ChaCha8Rng) -> Self {
-        let mut e = Self { order: (0..n).collect(), pos: 0, rng };
+    fn new(ids: Vec<usize>, rng: ChaCha8Rng) -> Self {
+        let mut e = Self { order: ids, pos: 0, rng };
         e.order.shuffle(&mut e.rng);
         e
     }
@@ -90,6 +96,19 @@ impl BalancedSampler {
     /// `seed`, so changing `B_H` does not change the robot sequence. A batch size of 0 leaves that
     /// embodiment out; a non-zero batch size needs a non-empty set.
     pub fn new(n_human: usize, n_robot: usize, batch_human: usize, batch_robot: usize, seed: u64) -> Result<Self> {
+        Self::with_indices((0..n_human).collect(), (0..n_robot).collect(), batch_human, batch_robot, seed)
+    }
+
+    /// A sampler drawing only the given human and robot sample indices (e.g. [`SampleFilter::kept`]); the
+    /// [`SampleId::index`]es it yields are taken from these lists. Same rules as [`Self::new`].
+    pub fn with_indices(
+        human: Vec<usize>,
+        robot: Vec<usize>,
+        batch_human: usize,
+        batch_robot: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        let (n_human, n_robot) = (human.len(), robot.len());
         if (batch_human > 0 && n_human == 0) || (batch_robot > 0 && n_robot == 0) || batch_human + batch_robot == 0 {
             return Err(DatasetError::InvalidInput(format!(
                 "balanced sampler: B_H = {batch_human} over {n_human} human samples, B_R = {batch_robot} over {n_robot} robot samples"
@@ -100,13 +119,24 @@ impl BalancedSampler {
         let mut r = ChaCha8Rng::seed_from_u64(seed);
         r.set_stream(2);
         Ok(Self {
-            human: Epochs::new(n_human, h),
-            robot: Epochs::new(n_robot, r),
+            human: Epochs::new(human, h),
+            robot: Epochs::new(robot, r),
             n_human,
             n_robot,
             batch_human,
             batch_robot,
         })
+    }
+
+    /// A sampler over the samples two training sets keep after percentile filtering.
+    pub fn from_filters(
+        human: &SampleFilter,
+        robot: &SampleFilter,
+        batch_human: usize,
+        batch_robot: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        Self::with_indices(human.kept.clone(), robot.kept.clone(), batch_human, batch_robot, seed)
     }
 
     /// `((N_R + N_H) / N_R, (N_R + N_H) / N_H)`: the (robot, human) loss weights under which uniform
@@ -134,17 +164,24 @@ impl Sampler for BalancedSampler {
 #[derive(Clone, Debug)]
 pub struct UniformSampler {
     all: Epochs,
-    n_human: usize,
+    human: Vec<usize>,
+    robot: Vec<usize>,
     batch: usize,
 }
 
 impl UniformSampler {
     /// A sampler over the union of `n_human` human and `n_robot` robot samples.
     pub fn new(n_human: usize, n_robot: usize, batch: usize, seed: u64) -> Result<Self> {
-        if batch == 0 || n_human + n_robot == 0 {
+        Self::with_indices((0..n_human).collect(), (0..n_robot).collect(), batch, seed)
+    }
+
+    /// A sampler over the union of the given human and robot sample indices (e.g. [`SampleFilter::kept`]).
+    pub fn with_indices(human: Vec<usize>, robot: Vec<usize>, batch: usize, seed: u64) -> Result<Self> {
+        let n = human.len() + robot.len();
+        if batch == 0 || n == 0 {
             return Err(DatasetError::InvalidInput("uniform sampler needs a batch size and samples".into()));
         }
-        Ok(Self { all: Epochs::new(n_human + n_robot, ChaCha8Rng::seed_from_u64(seed)), n_human, batch })
+        Ok(Self { all: Epochs::new((0..n).collect(), ChaCha8Rng::seed_from_u64(seed)), human, robot, batch })
     }
 }
 
@@ -153,10 +190,9 @@ impl Sampler for UniformSampler {
         (0..self.batch)
             .map(|_| {
                 let i = self.all.next();
-                if i < self.n_human {
-                    SampleId { embodiment: Embodiment::Human, index: i }
-                } else {
-                    SampleId { embodiment: Embodiment::Robot, index: i - self.n_human }
+                match self.human.get(i) {
+                    Some(&index) => SampleId { embodiment: Embodiment::Human, index },
+                    None => SampleId { embodiment: Embodiment::Robot, index: self.robot[i - self.human.len()] },
                 }
             })
             .collect()
@@ -298,6 +334,45 @@ mod tests {
         assert_eq!(robot, 100); // one full epoch of 1000 samples
         assert!(UniformSampler::new(0, 0, 4, 1).is_err());
         assert!(BalancedSampler::new(0, 5, 1, 1, 1).is_err());
+    }
+
+    #[test]
+    fn index_lists_restrict_draws_and_match_plain_constructors() {
+        let mut plain = BalancedSampler::new(30, 7, 3, 2, 11).unwrap();
+        let mut listed = BalancedSampler::with_indices((0..30).collect(), (0..7).collect(), 3, 2, 11).unwrap();
+        for _ in 0..20 {
+            assert_eq!(plain.next_batch(), listed.next_batch());
+        }
+        let keep_h: Vec<usize> = (0..30).filter(|i| i % 3 != 0).collect();
+        let keep_r = vec![1, 4, 6];
+        let mut s = BalancedSampler::with_indices(keep_h.clone(), keep_r.clone(), 4, 3, 2).unwrap();
+        let mut seen_r = BTreeMap::new();
+        for _ in 0..30 {
+            for id in s.next_batch() {
+                match id.embodiment {
+                    Embodiment::Human => assert!(keep_h.contains(&id.index), "{id:?}"),
+                    Embodiment::Robot => *seen_r.entry(id.index).or_insert(0) += 1,
+                }
+            }
+        }
+        // 90 robot draws over 3 kept samples in whole epochs.
+        assert_eq!(seen_r.into_iter().collect::<Vec<_>>(), [(1, 30), (4, 30), (6, 30)]);
+        let (wr, wh) = s.equivalent_loss_weights();
+        assert!((wr - 23.0 / 3.0).abs() < 1e-12 && (wh - 23.0 / 20.0).abs() < 1e-12);
+        let mut u = UniformSampler::with_indices(vec![5, 9], vec![2], 3, 4).unwrap();
+        let mut plain_u = UniformSampler::new(2, 1, 3, 4).unwrap();
+        for _ in 0..5 {
+            let (a, b) = (u.next_batch(), plain_u.next_batch());
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!(x.embodiment, y.embodiment);
+                let want = match y.embodiment {
+                    Embodiment::Human => [5, 9][y.index],
+                    Embodiment::Robot => 2,
+                };
+                assert_eq!(x.index, want);
+            }
+        }
+        assert!(BalancedSampler::with_indices(Vec::new(), vec![1], 1, 1, 0).is_err());
     }
 
     #[test]

@@ -60,8 +60,77 @@ pub struct StatsAccumulator {
     max: Vec<f64>,
     /// Kept values per tracked dimension (`None` for dimensions without quantiles).
     values: Vec<Option<Vec<f32>>>,
-    /// Neumaier sums (sum, compensation) and sums of squares for untracked dimensions.
-    sums: Vec<[f64; 4]>,
+    /// Exact sums and sums of squares for untracked dimensions.
+    sums: Vec<ExactSums>,
+}
+
+/// The exact sum of `f64`s as non-overlapping partials (Shewchuk's algorithm, as in Python's `math.fsum`):
+/// its correctly rounded [`total`](Self::total) does not depend on the order of the additions, so merged shard
+/// sums equal single-pass sums bit for bit.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct ExactSum {
+    partials: Vec<f64>,
+}
+
+impl ExactSum {
+    fn add(&mut self, mut x: f64) {
+        let mut kept = 0;
+        for j in 0..self.partials.len() {
+            let mut y = self.partials[j];
+            if x.abs() < y.abs() {
+                std::mem::swap(&mut x, &mut y);
+            }
+            let hi = x + y;
+            let lo = y - (hi - x);
+            if lo != 0.0 {
+                self.partials[kept] = lo;
+                kept += 1;
+            }
+            x = hi;
+        }
+        self.partials.truncate(kept);
+        self.partials.push(x);
+    }
+
+    fn add_all(&mut self, other: &ExactSum) {
+        for &p in &other.partials {
+            self.add(p);
+        }
+    }
+
+    /// The exact sum rounded to nearest (ties to even), from the partials in increasing magnitude.
+    fn total(&self) -> f64 {
+        let p = &self.partials;
+        let Some(mut n) = p.len().checked_sub(1) else { return 0.0 };
+        let mut hi = p[n];
+        let mut lo = 0.0;
+        while n > 0 {
+            let x = hi;
+            n -= 1;
+            let y = p[n];
+            hi = x + y;
+            lo = y - (hi - x);
+            if lo != 0.0 {
+                break;
+            }
+        }
+        // Half-way case: the remaining partials push `lo` past the tie, so round away from `hi`.
+        if n > 0 && ((lo < 0.0 && p[n - 1] < 0.0) || (lo > 0.0 && p[n - 1] > 0.0)) {
+            let y = lo * 2.0;
+            let x = hi + y;
+            if y == x - hi {
+                hi = x;
+            }
+        }
+        hi
+    }
+}
+
+/// Sum and sum of squares of one untracked dimension. Inputs are `f32`s, so their squares are exact in `f64`.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct ExactSums {
+    sum: ExactSum,
+    sum_sq: ExactSum,
 }
 
 fn neumaier(acc: &mut [f64; 4], x: f64, slot: usize) {
@@ -99,7 +168,7 @@ impl StatsAccumulator {
     }
 
     /// An accumulator keeping exact quantiles only where `track[d]` is true (the others get count, min, max,
-    /// mean and std from compensated running sums, and NaN quantiles).
+    /// mean and std from exact running sums, and NaN quantiles).
     pub fn with_quantile_dims(track: &[bool]) -> Self {
         let dim = track.len();
         Self {
@@ -108,7 +177,7 @@ impl StatsAccumulator {
             min: vec![f64::INFINITY; dim],
             max: vec![f64::NEG_INFINITY; dim],
             values: track.iter().map(|&t| if t { Some(Vec::new()) } else { None }).collect(),
-            sums: vec![[0.0; 4]; dim],
+            sums: vec![ExactSums::default(); dim],
         }
     }
 
@@ -138,8 +207,8 @@ impl StatsAccumulator {
             match &mut self.values[d] {
                 Some(vals) => vals.push(v),
                 None => {
-                    neumaier(&mut self.sums[d], vf, 0);
-                    neumaier(&mut self.sums[d], vf * vf, 2);
+                    self.sums[d].sum.add(vf);
+                    self.sums[d].sum_sq.add(vf * vf);
                 }
             }
         }
@@ -176,13 +245,91 @@ impl StatsAccumulator {
             if let (Some(a), Some(b)) = (&mut self.values[d], &other.values[d]) {
                 a.extend_from_slice(b);
             }
-            let o = other.sums[d];
-            neumaier(&mut self.sums[d], o[0], 0);
-            neumaier(&mut self.sums[d], o[1], 0);
-            neumaier(&mut self.sums[d], o[2], 2);
-            neumaier(&mut self.sums[d], o[3], 2);
+            self.sums[d].sum.add_all(&other.sums[d].sum);
+            self.sums[d].sum_sq.add_all(&other.sums[d].sum_sq);
         }
         Ok(())
+    }
+
+    /// The state as bytes (little-endian; see [`StatsShard`] for the file around it): dimension and count,
+    /// then per dimension min, max and either the kept `f32` values or the partials of the exact sums.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        put_u64(&mut out, self.dim as u64);
+        put_u64(&mut out, self.count);
+        for d in 0..self.dim {
+            out.extend_from_slice(&self.min[d].to_le_bytes());
+            out.extend_from_slice(&self.max[d].to_le_bytes());
+            match &self.values[d] {
+                Some(vals) => {
+                    out.push(1);
+                    put_u64(&mut out, vals.len() as u64);
+                    for v in vals {
+                        out.extend_from_slice(&v.to_le_bytes());
+                    }
+                }
+                None => {
+                    out.push(0);
+                    for sum in [&self.sums[d].sum, &self.sums[d].sum_sq] {
+                        put_u64(&mut out, sum.partials.len() as u64);
+                        for p in &sum.partials {
+                            out.extend_from_slice(&p.to_le_bytes());
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Reads [`Self::to_bytes`]; truncated, oversized or inconsistent input is an error (the message says
+    /// where), never a panic.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let mut r = ByteReader { bytes, pos: 0 };
+        let acc = Self::read(&mut r).map_err(DatasetError::InvalidInput)?;
+        if r.pos != bytes.len() {
+            return Err(DatasetError::InvalidInput(format!(
+                "stats state: {} trailing bytes after byte {}",
+                bytes.len() - r.pos,
+                r.pos
+            )));
+        }
+        Ok(acc)
+    }
+
+    fn read(r: &mut ByteReader<'_>) -> std::result::Result<Self, String> {
+        let dim = r.len(17)?;
+        let count = r.u64()?;
+        let mut acc = Self::with_quantile_dims(&vec![false; dim]);
+        acc.count = count;
+        for d in 0..dim {
+            acc.min[d] = r.f64()?;
+            acc.max[d] = r.f64()?;
+            match r.u8()? {
+                1 => {
+                    let n = r.len(4)?;
+                    if n as u64 != count {
+                        return Err(format!("stats state: dimension {d} keeps {n} values for a count of {count}"));
+                    }
+                    let mut vals = Vec::with_capacity(n);
+                    for _ in 0..n {
+                        vals.push(f32::from_le_bytes(r.take::<4>()?));
+                    }
+                    acc.values[d] = Some(vals);
+                }
+                0 => {
+                    let sums = &mut acc.sums[d];
+                    for sum in [&mut sums.sum, &mut sums.sum_sq] {
+                        let n = r.len(8)?;
+                        for _ in 0..n {
+                            sum.partials.push(r.f64()?);
+                        }
+                    }
+                }
+                t => return Err(format!("stats state: dimension {d} has tracking flag {t} (expected 0 or 1)")),
+            }
+        }
+        Ok(acc)
     }
 
     /// Final statistics (sorts the kept values). Errors when nothing was pushed.
@@ -229,14 +376,61 @@ impl StatsAccumulator {
                     stats.q99[d] = qs[4];
                 }
                 None => {
-                    let s = self.sums[d];
-                    let mean = (s[0] + s[1]) / n;
+                    let s = &self.sums[d];
+                    let mean = s.sum.total() / n;
                     stats.mean[d] = mean;
-                    stats.std[d] = ((s[2] + s[3]) / n - mean * mean).max(0.0).sqrt();
+                    stats.std[d] = (s.sum_sq.total() / n - mean * mean).max(0.0).sqrt();
                 }
             }
         }
         Ok(stats)
+    }
+}
+
+fn put_u64(out: &mut Vec<u8>, v: u64) {
+    out.extend_from_slice(&v.to_le_bytes());
+}
+
+/// A bounds-checked little-endian cursor.
+struct ByteReader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+impl ByteReader<'_> {
+    fn take<const N: usize>(&mut self) -> std::result::Result<[u8; N], String> {
+        let end = self.pos.checked_add(N).filter(|&e| e <= self.bytes.len());
+        let chunk = end.and_then(|e| self.bytes.get(self.pos..e)).ok_or_else(|| {
+            format!("stats state truncated: {N} bytes wanted at byte {} of {}", self.pos, self.bytes.len())
+        })?;
+        let mut out = [0u8; N];
+        out.copy_from_slice(chunk);
+        self.pos += N;
+        Ok(out)
+    }
+
+    fn u8(&mut self) -> std::result::Result<u8, String> {
+        Ok(self.take::<1>()?[0])
+    }
+
+    fn u64(&mut self) -> std::result::Result<u64, String> {
+        Ok(u64::from_le_bytes(self.take::<8>()?))
+    }
+
+    fn f64(&mut self) -> std::result::Result<f64, String> {
+        Ok(f64::from_le_bytes(self.take::<8>()?))
+    }
+
+    /// A length prefix for items of at least `item` bytes each, refused when the rest cannot hold them (so a
+    /// corrupt length never allocates).
+    fn len(&mut self, item: usize) -> std::result::Result<usize, String> {
+        let at = self.pos;
+        let n = self.u64()?;
+        let rest = (self.bytes.len() - self.pos) as u64;
+        if n.checked_mul(item as u64).is_none_or(|b| b > rest) {
+            return Err(format!("stats state: length {n} at byte {at} exceeds the {rest} bytes left"));
+        }
+        Ok(n as usize)
     }
 }
 
@@ -393,6 +587,27 @@ impl Normalizer {
             })
     }
 
+    /// Like [`Self::keeps`] for an `f32` vector (the precision training sets store chunks at), without
+    /// converting it first.
+    pub fn keeps_f32(&self, x: &[f32]) -> bool {
+        self.mode == OutlierMode::Clip
+            || (0..self.kinds.len()).filter(|&d| self.kinds[d] == DimKind::Position).all(|d| {
+                match (x.get(d), self.lower.get(d), self.upper.get(d)) {
+                    (Some(v), Some(lo), Some(hi)) => f64::from(*v) >= *lo && f64::from(*v) <= *hi,
+                    _ => false,
+                }
+            })
+    }
+
+    /// Whether every non-padded step of a flat chunk (`pad.len()` steps of `D` values, as stored in a
+    /// training set's `action.chunk`) is kept. A chunk whose length is not `pad.len() · D` is not kept.
+    pub fn keeps_flat_chunk(&self, chunk: &[f32], pad: &[bool]) -> bool {
+        let d = self.kinds.len();
+        chunk.len() == pad.len() * d
+            && (self.mode == OutlierMode::Clip
+                || chunk.chunks_exact(d.max(1)).zip(pad).all(|(step, &p)| p || self.keeps_f32(step)))
+    }
+
     /// Whether every non-padded step of chunk `i` is kept.
     pub fn keeps_chunk(&self, chunks: &Chunks, i: usize) -> bool {
         (0..chunks.horizon).all(|k| {
@@ -452,4 +667,204 @@ impl StatsFile {
         }
         Ok(file)
     }
+}
+
+/// One of `count` shards of a job (`index` is 0-based), written `index/count` on command lines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// This shard, `0..count`.
+    pub index: usize,
+    /// Number of shards.
+    pub count: usize,
+}
+
+impl Shard {
+    /// The single shard of an unsharded job.
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// A shard; errors unless `count ≥ 1` and `index < count`.
+    pub fn new(index: usize, count: usize) -> Result<Self> {
+        if count == 0 || index >= count {
+            return Err(DatasetError::InvalidInput(format!(
+                "shard {index}/{count}: need at least one shard and a 0-based index below the count (0/{count} … {}/{count})",
+                count.saturating_sub(1)
+            )));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// This shard's contiguous part of `0..n` (the parts of all shards tile `0..n` in order and differ in
+    /// length by at most one).
+    pub fn range(&self, n: usize) -> std::ops::Range<usize> {
+        let cut = |i: usize| ((i as u128 * n as u128) / self.count.max(1) as u128) as usize;
+        cut(self.index)..cut(self.index + 1)
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = DatasetError;
+
+    /// Parses `i/n`, e.g. `0/4`.
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = |why: &str| DatasetError::InvalidInput(format!("shard `{s}`: {why} (expected `i/n`, e.g. `0/4`)"));
+        let (i, n) = s.split_once('/').ok_or_else(|| bad("no `/`"))?;
+        let i: usize = i.trim().parse().map_err(|_| bad("the index is not a non-negative integer"))?;
+        let n: usize = n.trim().parse().map_err(|_| bad("the count is not a non-negative integer"))?;
+        if n == 0 {
+            return Err(bad("the count must be at least 1"));
+        }
+        if i >= n {
+            return Err(bad(&format!("the index is 0-based and must be below {n}")));
+        }
+        Ok(Self { index: i, count: n })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// Format tag of a [`StatsShard`] file.
+pub const SHARD_FORMAT: &str = "trihands-stats-shard/1";
+
+/// What a shard's stats state is about: enough to finish the merged accumulators into a [`StatsFile`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShardHeader {
+    /// [`SHARD_FORMAT`].
+    pub format: String,
+    /// Source dataset label ([`StatsFile::source`]).
+    pub source: String,
+    /// Feature key ([`StatsFile::features`]).
+    pub feature: String,
+    /// Dimension names.
+    pub names: Vec<String>,
+    /// Dimension kinds (which ones are normalised).
+    pub kinds: Vec<DimKind>,
+    /// Outlier mode of the final normaliser.
+    pub mode: OutlierMode,
+    /// Scaling rule of the final normaliser.
+    pub scaling: Scaling,
+    /// Which shard this is.
+    pub shard: Shard,
+    /// Samples (e.g. training-set rows) this shard covered.
+    pub samples: u64,
+}
+
+/// One shard's streaming stats state: a [`ShardHeader`] and the [`StatsAccumulator`].
+///
+/// File layout: the line `trihands-stats-shard/1`, the header JSON's length as a little-endian `u64`, the
+/// header JSON, then [`StatsAccumulator::to_bytes`]. Exact quantiles need every value, so the file holds
+/// 4 bytes per value of each position dimension.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StatsShard {
+    /// What the state is about.
+    pub header: ShardHeader,
+    /// The state.
+    pub accumulator: StatsAccumulator,
+}
+
+impl StatsShard {
+    /// The file bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let header = serde_json::to_vec(&self.header)
+            .map_err(|e| DatasetError::InvalidInput(format!("stats shard header to JSON: {e}")))?;
+        let mut out = format!("{SHARD_FORMAT}\n").into_bytes();
+        put_u64(&mut out, header.len() as u64);
+        out.extend_from_slice(&header);
+        out.extend_from_slice(&self.accumulator.to_bytes());
+        Ok(out)
+    }
+
+    /// Parses [`Self::to_bytes`]; `path` names the file in errors.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
+        let bad = |message: String| DatasetError::Inconsistent { path: path.into(), message };
+        let magic = format!("{SHARD_FORMAT}\n");
+        let rest = bytes.strip_prefix(magic.as_bytes()).ok_or_else(|| DatasetError::Unsupported {
+            path: path.into(),
+            message: format!("not a `{SHARD_FORMAT}` stats shard"),
+        })?;
+        let mut r = ByteReader { bytes: rest, pos: 0 };
+        let n = r.len(1).map_err(bad)?;
+        let header_bytes = &rest[8..8 + n];
+        let header: ShardHeader = serde_json::from_slice(header_bytes).map_err(|e| DatasetError::Json {
+            path: path.into(),
+            line: e.line(),
+            message: format!("stats shard header: {e}"),
+        })?;
+        if header.format != SHARD_FORMAT {
+            return Err(DatasetError::Unsupported {
+                path: path.into(),
+                message: format!("stats shard format {}", header.format),
+            });
+        }
+        let accumulator = StatsAccumulator::from_bytes(&rest[8 + n..]).map_err(|e| bad(e.to_string()))?;
+        if accumulator.dim != header.names.len() || accumulator.dim != header.kinds.len() {
+            return Err(bad(format!(
+                "state of {} dimensions, header names {} and kinds {}",
+                accumulator.dim,
+                header.names.len(),
+                header.kinds.len()
+            )));
+        }
+        Shard::new(header.shard.index, header.shard.count).map_err(|e| bad(e.to_string()))?;
+        Ok(Self { header, accumulator })
+    }
+
+    /// Writes the file atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        write_atomic(path, &self.to_bytes()?)
+    }
+
+    /// Reads a file written by [`Self::save`].
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(crate::error::io_err(path))?;
+        Self::from_bytes(&bytes, path)
+    }
+}
+
+/// Merges the states of all shards `0/n … (n−1)/n` of one job (in any order) and finishes them into the
+/// [`StatsFile`] a single pass over the same data gives, bit for bit. Errors name the offending shard: a
+/// missing or repeated index, or headers that disagree (source, feature, dimensions, mode, scaling).
+pub fn merge_shards(shards: &[StatsShard]) -> Result<StatsFile> {
+    let first = shards.first().ok_or_else(|| DatasetError::InvalidInput("no stats shards to merge".into()))?;
+    let h0 = &first.header;
+    let n = h0.shard.count;
+    let mut seen = vec![None; n];
+    for (k, s) in shards.iter().enumerate() {
+        let h = &s.header;
+        let same = h.source == h0.source
+            && h.feature == h0.feature
+            && h.names == h0.names
+            && h.kinds == h0.kinds
+            && h.mode == h0.mode
+            && h.scaling == h0.scaling;
+        if !same || h.shard.count != n {
+            return Err(DatasetError::InvalidInput(format!(
+                "stats shard #{k} ({}, source {:?}, feature {:?}, {:?}/{:?}) does not belong with shard #0 ({}, source {:?}, feature {:?}, {:?}/{:?})",
+                h.shard, h.source, h.feature, h.mode, h.scaling, h0.shard, h0.source, h0.feature, h0.mode, h0.scaling
+            )));
+        }
+        match seen.get_mut(h.shard.index) {
+            Some(slot @ None) => *slot = Some(k),
+            Some(Some(j)) => {
+                return Err(DatasetError::InvalidInput(format!("stats shard {} given twice (#{j} and #{k})", h.shard)));
+            }
+            None => return Err(DatasetError::InvalidInput(format!("stats shard {} out of range", h.shard))),
+        }
+    }
+    let missing: Vec<String> =
+        seen.iter().enumerate().filter(|(_, s)| s.is_none()).map(|(i, _)| format!("{i}/{n}")).collect();
+    if !missing.is_empty() {
+        return Err(DatasetError::InvalidInput(format!("stats shards missing: {}", missing.join(", "))));
+    }
+    let track: Vec<bool> = first.accumulator.values.iter().map(Option::is_some).collect();
+    let mut acc = StatsAccumulator::with_quantile_dims(&track);
+    for k in seen.into_iter().flatten() {
+        acc.merge(&shards[k].accumulator)?;
+    }
+    let stats = acc.finish(&h0.names)?;
+    let normalizer = Normalizer::new(stats, &h0.kinds, h0.mode, h0.scaling)?;
+    Ok(StatsFile::new(&h0.source, &h0.feature, normalizer))
 }

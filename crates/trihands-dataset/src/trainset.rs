@@ -29,7 +29,9 @@ use crate::chunk::{ChunkConfig, Chunks, human_chunks, robot_chunks};
 use crate::error::{DatasetError, Result};
 use crate::lerobot::{Column, DatasetBuilder, FeatureInfo, LeRobotDataset, write_v30};
 use crate::sampler::Embodiment;
-use crate::stats::{Normalizer, OutlierMode, Scaling, StatsAccumulator, StatsFile};
+use crate::stats::{
+    Normalizer, OutlierMode, SHARD_FORMAT, Scaling, Shard, ShardHeader, StatsAccumulator, StatsFile, StatsShard,
+};
 
 /// Format tag of `meta/trihands.json`.
 pub const TRAINSET_FORMAT: &str = "trihands-trainset/1";
@@ -157,6 +159,87 @@ pub fn chunk_stats_accumulator(space: &ActionSpace) -> StatsAccumulator {
     StatsAccumulator::with_quantile_dims(&track)
 }
 
+/// Which samples of a training set the percentile filter keeps (see [`TrainSet::sample_filter`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SampleFilter {
+    /// The outlier mode that decided.
+    pub mode: OutlierMode,
+    /// Indices of the kept samples, ascending: what samplers draw from.
+    pub kept: Vec<usize>,
+    /// Indices of the dropped samples, ascending (always empty in [`OutlierMode::Clip`]).
+    pub dropped: Vec<usize>,
+}
+
+impl SampleFilter {
+    /// Number of samples before filtering.
+    pub fn total(&self) -> usize {
+        self.kept.len() + self.dropped.len()
+    }
+
+    /// One line for logs: `drop: kept 99 of 101 samples, dropped 2 outside [q01, q99]`.
+    pub fn summary(&self) -> String {
+        let mode = match self.mode {
+            OutlierMode::Clip => "clip",
+            OutlierMode::Drop => "drop",
+        };
+        format!(
+            "{mode}: kept {} of {} samples, dropped {} outside [q01, q99]",
+            self.kept.len(),
+            self.total(),
+            self.dropped.len()
+        )
+    }
+}
+
+/// One shard's stats state over a training set's chunk actions (non-padded steps, exact quantiles for the
+/// positions), for a sharded stats pass: shard `i/n` takes the episodes [`Shard::range`] of `0..episodes`.
+/// [`merge_shards`](crate::stats::merge_shards) of all `n` shards gives the same [`StatsFile`] as one pass.
+pub fn shard_stats(set: &TrainSet, shard: Shard, mode: OutlierMode, scaling: Scaling) -> Result<StatsShard> {
+    let space = set.meta.config.space;
+    let d = space.dim();
+    let mut acc = chunk_stats_accumulator(&space);
+    let mut samples = 0u64;
+    for e in shard.range(set.dataset.episodes.len()) {
+        let rows = set.dataset.episode_rows(e).unwrap_or_default();
+        for i in rows {
+            let (chunk, pad) = set.chunk(i).ok_or_else(|| DatasetError::MissingColumn {
+                path: set.dataset.root.join("data"),
+                column: format!("{} of sample {i}", keys::CHUNK),
+            })?;
+            let mut step = vec![0.0; d];
+            for (s, &p) in chunk.chunks_exact(d).zip(pad) {
+                if !p {
+                    step.iter_mut().zip(s).for_each(|(o, &v)| *o = f64::from(v));
+                    acc.push(&step)?;
+                }
+            }
+            samples += 1;
+        }
+    }
+    Ok(StatsShard {
+        header: ShardHeader {
+            format: SHARD_FORMAT.into(),
+            source: embodiment_label(set.meta.embodiment).into(),
+            feature: keys::ACTION.into(),
+            names: space.names(),
+            kinds: space.kinds(),
+            mode,
+            scaling,
+            shard,
+            samples,
+        },
+        accumulator: acc,
+    })
+}
+
+/// The stats-file source label of an embodiment (`"human"`, `"robot"`).
+pub fn embodiment_label(e: Embodiment) -> &'static str {
+    match e {
+        Embodiment::Human => "human",
+        Embodiment::Robot => "robot",
+    }
+}
+
 /// A training set in memory.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainSet {
@@ -216,6 +299,54 @@ impl TrainSet {
             return None;
         };
         Some((values.get(i * dim..(i + 1) * dim)?, pad.get(i * h..(i + 1) * h)?))
+    }
+
+    /// The action normaliser of the set's stats file.
+    pub fn normalizer(&self) -> Result<&Normalizer> {
+        self.stats.features.get(keys::ACTION).ok_or_else(|| DatasetError::Inconsistent {
+            path: self.dataset.root.join("meta/trihands_stats.json"),
+            message: format!("no `{}` normaliser", keys::ACTION),
+        })
+    }
+
+    /// The samples that training uses under the set's own stats: every sample in
+    /// [`OutlierMode::Clip`]; in [`OutlierMode::Drop`] those whose non-padded chunk steps all have positions
+    /// inside `[q01, q99]` (the paper's percentile filtering, read literally).
+    pub fn sample_filter(&self) -> Result<SampleFilter> {
+        self.sample_filter_with(self.normalizer()?)
+    }
+
+    /// [`Self::sample_filter`] under another normaliser (e.g. stats recomputed with a different mode).
+    pub fn sample_filter_with(&self, normalizer: &Normalizer) -> Result<SampleFilter> {
+        let d = self.meta.config.space.dim();
+        if normalizer.kinds.len() != d {
+            return Err(DatasetError::InvalidInput(format!(
+                "normaliser of {} dimensions for a {d}-D training set",
+                normalizer.kinds.len()
+            )));
+        }
+        let mut filter = SampleFilter { mode: normalizer.mode, kept: Vec::new(), dropped: Vec::new() };
+        for i in 0..self.len() {
+            let (chunk, pad) = self.chunk(i).ok_or_else(|| DatasetError::MissingColumn {
+                path: self.dataset.root.join("data"),
+                column: format!("{} / {} of sample {i}", keys::CHUNK, keys::CHUNK_PAD),
+            })?;
+            if chunk.len() != pad.len() * d {
+                return Err(DatasetError::WrongLength {
+                    path: self.dataset.root.join("data"),
+                    row: i,
+                    column: keys::CHUNK.into(),
+                    expected: pad.len() * d,
+                    found: chunk.len(),
+                });
+            }
+            if normalizer.keeps_flat_chunk(chunk, pad) {
+                filter.kept.push(i);
+            } else {
+                filter.dropped.push(i);
+            }
+        }
+        Ok(filter)
     }
 
     /// All non-padded chunk steps, flat (`D` values each) as `f64`: the data behind the stats and plots.

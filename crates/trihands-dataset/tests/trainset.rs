@@ -123,3 +123,85 @@ fn committed_trihands_fixture_is_current() {
     assert_eq!(committed.dataset.frames, fresh.dataset.frames);
     assert_eq!(committed.meta.config, fresh.meta.config);
 }
+
+/// 101 frames of a static camera, x = 1 mm · t except two planted outliers (frame 17 at +5 m, frame 60 at
+/// −5 m), y and z constant. With 101 values numpy's q01/q99 are exactly the 2nd smallest and 2nd largest x,
+/// so the values outside `[q01, q99]` are exactly the two planted ones.
+fn outlier_episode() -> HumanEpisode {
+    let x = |t: usize| match t {
+        17 => 5.0,
+        60 => -5.0,
+        _ => 0.001 * t as f64,
+    };
+    HumanEpisode {
+        task: "reach".into(),
+        camera_from_tool: (0..101).map(|t| Pose::translation(x(t), 0.2, 0.5)).collect(),
+        world_from_camera: vec![Pose::identity(); 101],
+        images: None,
+    }
+}
+
+#[test]
+fn drop_mode_excludes_exactly_the_outliers() {
+    use trihands_dataset::sampler::{BalancedSampler, Embodiment, Sampler, UniformSampler};
+    let one = ChunkConfig { horizon: 1, ..ChunkConfig::default() };
+    let clip_cfg = BuildConfig { chunk: one, outliers: OutlierMode::Clip, ..BuildConfig::default() };
+    let drop_cfg = BuildConfig { outliers: OutlierMode::Drop, ..clip_cfg };
+    let clip = build_human(&[outlier_episode()], 30, &clip_cfg, serde_json::Value::Null).unwrap();
+    let drop = build_human(&[outlier_episode()], 30, &drop_cfg, serde_json::Value::Null).unwrap();
+    let stats = &drop.normalizer().unwrap().stats;
+    assert_eq!((stats.q01[0], stats.q99[0]), (f64::from(0.0f32), f64::from(0.1f32)));
+
+    let kept_clip = clip.sample_filter().unwrap();
+    assert_eq!(kept_clip.kept, (0..101).collect::<Vec<_>>());
+    assert!(kept_clip.dropped.is_empty());
+    let f = drop.sample_filter().unwrap();
+    assert_eq!(f.dropped, [17, 60]);
+    assert_eq!(f.kept.len(), 99);
+    assert_eq!(f.summary(), "drop: kept 99 of 101 samples, dropped 2 outside [q01, q99]");
+
+    // The filter survives a write and read back, and samplers never draw a dropped sample.
+    let dir = tempfile::tempdir().unwrap();
+    drop.write(&dir.path().join("h")).unwrap();
+    let back = TrainSet::open(&dir.path().join("h")).unwrap();
+    assert_eq!(back.sample_filter().unwrap(), f);
+    let mut s = BalancedSampler::from_filters(&f, &kept_clip, 8, 8, 3).unwrap();
+    let mut u = UniformSampler::with_indices(f.kept.clone(), Vec::new(), 16, 3).unwrap();
+    let mut human_draws = Vec::new();
+    for _ in 0..99 {
+        human_draws.extend(s.next_batch().into_iter().filter(|x| x.embodiment == Embodiment::Human).map(|x| x.index));
+        assert!(u.next_batch().iter().all(|x| !f.dropped.contains(&x.index)));
+    }
+    human_draws.sort_unstable();
+    human_draws.dedup();
+    assert_eq!(human_draws, f.kept, "8 epochs over the kept samples visit each, and only them");
+}
+
+#[test]
+fn drop_mode_drops_every_chunk_that_reaches_an_outlier() {
+    // Horizon 30: sample s covers frames s..s+29 (padded at the end); the stats count every non-padded
+    // step, 2595 here. The +5 at frame 17 is in 18 chunks (under 1 % of the steps), so it lies above q99 and
+    // samples 0..=17 are dropped. The −5 at frame 60 is in 30 chunks (over 1 %), so it *is* q01 and kept:
+    // dropping is decided per step, as the percentiles are.
+    let cfg = BuildConfig { outliers: OutlierMode::Drop, ..BuildConfig::default() };
+    let set = build_human(&[outlier_episode()], 30, &cfg, serde_json::Value::Null).unwrap();
+    let f = set.sample_filter().unwrap();
+    let norm = set.normalizer().unwrap();
+    assert_eq!(norm.stats.count, 2595);
+    assert_eq!(norm.lower[0], -5.0);
+    assert!(norm.upper[0] < 5.0);
+    for s in 0..=17 {
+        assert!(f.dropped.contains(&s), "sample {s}");
+    }
+    for i in 0..set.len() {
+        let (chunk, pad) = set.chunk(i).unwrap();
+        let outside = chunk.chunks_exact(10).zip(pad).any(|(step, &p)| {
+            !p && (0..3).any(|d| {
+                let v = f64::from(step[d]);
+                v < norm.lower[d] || v > norm.upper[d]
+            })
+        });
+        assert_eq!(f.dropped.contains(&i), outside, "sample {i}");
+    }
+    assert_eq!(f.kept.len() + f.dropped.len(), 101);
+}
