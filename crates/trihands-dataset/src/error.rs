@@ -140,6 +140,26 @@ pub enum DatasetError {
         /// The decoder's message.
         message: String,
     },
+    /// An mp4 that FFmpeg cannot open, demux or decode.
+    #[error("{path}: video: {message}")]
+    Video {
+        /// The video file.
+        path: PathBuf,
+        /// What failed, with FFmpeg's message.
+        message: String,
+    },
+    /// No decoded video frame lies within the tolerance of a query time (lerobot's rule).
+    #[error("{path}: no frame within {tolerance} s of {query} s (nearest: {nearest:?} s)")]
+    FrameNotFound {
+        /// The video file.
+        path: PathBuf,
+        /// Query time in seconds (`from_timestamp + timestamp`).
+        query: f64,
+        /// Time of the nearest decoded frame, if any frame was decoded.
+        nearest: Option<f64>,
+        /// Tolerance in seconds.
+        tolerance: f64,
+    },
     /// A geometry error (e.g. a degenerate 6D rotation).
     #[error(transparent)]
     Geometry(#[from] trihands_geometry::GeometryError),

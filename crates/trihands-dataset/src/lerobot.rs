@@ -7,8 +7,8 @@
 //! and metadata counts that disagree with the data are all typed [`DatasetError`]s naming the file and row.
 //!
 //! Video features (`dtype: "video"`) are not in the parquet: the reader keeps their per-episode
-//! `from_timestamp`/`to_timestamp` (v3.0) and the mp4 path of each episode; decoding frames needs an mp4
-//! decoder and is not part of this crate's default build. Image features (`dtype: "image"`) come back as the
+//! `from_timestamp`/`to_timestamp` (v3.0) and the mp4 path of each episode; [`crate::video`] decodes the frames
+//! (crate feature `video`), and [`LeRobotDataset::decode_video_column`] turns them into an image column. Image features (`dtype: "image"`) come back as the
 //! PNG/JPEG bytes stored in the parquet ([`Column::Image`]); [`crate::image`] decodes them.
 //!
 //! The writer ([`write_v30`]) follows what lerobot 0.4.4 is known to load (§1.8): Snappy parquet, one row

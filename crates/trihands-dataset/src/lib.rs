@@ -15,11 +15,14 @@
 //!   (`camera_t_from_world · world_from_camera_{t+k} · camera_{t+k}_from_tool`); episode ends are padded with
 //!   the last action plus a pad mask (lerobot's behaviour) or dropped.
 //! * [`stats`]: exact quantiles (numpy `linear`), streaming and mergeable across shards with bit-identical
-//!   results; only positions are normalised: mean-centred and scaled by the larger distance to q01/q99
-//!   (or lerobot's quantile mapping), with `clip` or `drop` for values outside, recorded in the JSON.
+//!   results (shard states are files: [`stats::StatsShard`], [`stats::merge_shards`]); only positions are
+//!   normalised: mean-centred and scaled by the larger distance to q01/q99
+//!   (or lerobot's quantile mapping), with `clip` or `drop` for values outside, recorded in the JSON; in drop
+//!   mode [`trainset::TrainSet::sample_filter`] lists the samples the samplers may draw.
 //! * [`lerobot`]: reads v2.1 and v3.0 into memory with typed validation errors naming file and row; writes
-//!   v3.0 atomically (temp directory + rename) in the shape lerobot 0.4.4 loads; video features are read as
-//!   metadata only (no mp4 decoding in this build).
+//!   v3.0 atomically (temp directory + rename) in the shape lerobot 0.4.4 loads.
+//! * [`video`]: LeRobot `video` features located by lerobot's timestamp rule and decoded to RGB8 with FFmpeg
+//!   (crate feature `video`; without it the decoders return a typed `Unsupported` error).
 //! * [`trainset`]: the training-set columns both embodiments share (`action.chunk` flattened `H·D`), plus
 //!   `meta/trihands.json` and `meta/trihands_stats.json`.
 //! * [`image`]: decode → optional undistortion → square crop → resize (224) → seeded colour jitter.
@@ -37,6 +40,7 @@ pub mod plot;
 pub mod sampler;
 pub mod stats;
 pub mod trainset;
+pub mod video;
 
 pub use action::{ActionSpace, Grasp, RotationRepr};
 pub use chunk::{ChunkConfig, ChunkEnd, Chunks};
