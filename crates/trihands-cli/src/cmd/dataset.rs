@@ -9,9 +9,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use trihands_dataset::action::{ActionSpace, RotationRepr};
 use trihands_dataset::chunk::{ChunkConfig, ChunkEnd};
 use trihands_dataset::lerobot::LeRobotDataset;
-use trihands_dataset::stats::{Normalizer, OutlierMode, Scaling, StatsFile};
+use trihands_dataset::stats::{Normalizer, OutlierMode, Scaling, Shard, StatsFile, StatsShard, merge_shards};
 use trihands_dataset::trainset::{
-    BuildConfig, HumanEpisodesFile, RobotImportConfig, TrainSet, build_human, chunk_stats_accumulator, import_robot,
+    BuildConfig, HumanEpisodesFile, RobotImportConfig, TrainSet, build_human, chunk_stats_accumulator,
+    embodiment_label, import_robot, shard_stats,
 };
 
 /// Arguments of `trihands dataset`.
@@ -138,17 +139,20 @@ enum DatasetCommand {
         /// Smallest commanded-gripper change counted as open/close.
         #[arg(long, default_value_t = 0.01)]
         grasp_threshold: f64,
-        /// Source features to copy through (repeatable), e.g. observation.images.wrist.
+        /// Source features to copy through (repeatable), e.g. observation.images.wrist; `video` features are
+        /// decoded to PNG frames (lerobot's timestamp rule, 1e-4 s tolerance).
         #[arg(long)]
         carry: Vec<String>,
         #[command(flatten)]
         opts: BuildOpts,
     },
-    /// Recompute the chunk-action stats of a training set and write them as JSON.
+    /// Recompute the chunk-action stats of a training set and write them as JSON; with `--shard i/n`, write
+    /// one shard's mergeable state instead (episodes split into n contiguous parts), for `stats-merge`.
+    /// In drop mode the number of samples the percentile filter drops is printed to stderr.
     Stats {
         /// Training-set root.
         input: PathBuf,
-        /// Output JSON (default: print to stdout).
+        /// Output JSON, or the shard state file with `--shard` (default: print the JSON to stdout).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Outlier handling.
@@ -157,6 +161,19 @@ enum DatasetCommand {
         /// Scaling rule.
         #[arg(long, value_enum, default_value = "mean-centred")]
         scaling: ScalingArg,
+        /// Compute only shard `i` of `n` (0-based, e.g. `0/4`) and write its state to `--out`.
+        #[arg(long, value_name = "i/n")]
+        shard: Option<Shard>,
+    },
+    /// Merge the shard states of `stats --shard i/n` (all n of them, any order) into the stats JSON a single
+    /// `stats` pass gives.
+    StatsMerge {
+        /// Shard state files.
+        #[arg(required = true)]
+        states: Vec<PathBuf>,
+        /// Output JSON (default: print to stdout).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Plot human vs robot translation marginals before and after normalisation (PNG + JSON data).
     PlotMarginals {
@@ -192,6 +209,42 @@ fn progress(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// The chunk-action stats of a training set in one streaming pass over its samples.
+fn single_pass_stats(set: &TrainSet, mode: OutlierMode, scale: Scaling) -> anyhow::Result<StatsFile> {
+    let space = set.meta.config.space;
+    let steps = set.chunk_steps();
+    let pb = progress(steps.len() as u64 / space.dim().max(1) as u64, "stats");
+    let mut acc = chunk_stats_accumulator(&space);
+    for (i, step) in steps.chunks_exact(space.dim()).enumerate() {
+        acc.push(step)?;
+        if i % 4096 == 0 {
+            pb.set_position(i as u64);
+        }
+    }
+    pb.finish_and_clear();
+    let stats = acc.finish(&space.names())?;
+    let norm = Normalizer::new(stats, &space.kinds(), mode, scale)?;
+    Ok(StatsFile::new(embodiment_label(set.meta.embodiment), "action", norm))
+}
+
+/// Loads shard state files and merges them.
+fn merge_state_files(paths: &[PathBuf]) -> anyhow::Result<StatsFile> {
+    let shards = paths.iter().map(|p| StatsShard::load(p)).collect::<Result<Vec<_>, _>>()?;
+    let samples: u64 = shards.iter().map(|s| s.header.samples).sum();
+    let file = merge_shards(&shards)?;
+    let steps: u64 = file.features.values().map(|n| n.stats.count).sum();
+    eprintln!("merged {} shards: {samples} samples, {steps} chunk steps", shards.len());
+    Ok(file)
+}
+
+fn write_stats(file: &StatsFile, out: Option<&std::path::Path>) -> anyhow::Result<()> {
+    match out {
+        Some(p) => file.save(p).with_context(|| format!("writing {}", p.display()))?,
+        None => println!("{}", file.to_json()?),
+    }
+    Ok(())
+}
+
 /// Runs `trihands dataset`.
 pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
     match &args.command {
@@ -208,7 +261,14 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
         }
         DatasetCommand::ImportRobot { input, out, pose_key, grasp_threshold, carry, opts } => {
             let pb = progress(3, "import-robot");
-            let src = LeRobotDataset::open(input)?;
+            let mut src = LeRobotDataset::open(input)?;
+            // Carried video features are decoded into image columns (needs trihands-dataset's `video` feature).
+            for k in carry {
+                if src.feature(k).is_some_and(|f| f.dtype == "video") {
+                    src.decode_video_column(k, trihands_dataset::video::DEFAULT_TOLERANCE_S)
+                        .with_context(|| format!("decoding video feature `{k}`"))?;
+                }
+            }
             pb.inc(1);
             let cfg = opts.config(src.info.fps);
             let import = RobotImportConfig {
@@ -222,27 +282,29 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             pb.finish_and_clear();
             println!("{}: {} episodes, {} samples", out.display(), set.dataset.episodes.len(), set.len());
         }
-        DatasetCommand::Stats { input, out, outliers: o, scaling: s } => {
+        DatasetCommand::Stats { input, out, outliers: o, scaling: s, shard } => {
             let set = TrainSet::open(input)?;
-            let space = set.meta.config.space;
-            let steps = set.chunk_steps();
-            let pb = progress(steps.len() as u64 / space.dim().max(1) as u64, "stats");
-            let mut acc = chunk_stats_accumulator(&space);
-            for (i, step) in steps.chunks_exact(space.dim()).enumerate() {
-                acc.push(step)?;
-                if i % 4096 == 0 {
-                    pb.set_position(i as u64);
-                }
+            if let Some(shard) = shard {
+                let out = out.as_ref().context("`stats --shard` writes a binary state: give --out")?;
+                let state = shard_stats(&set, *shard, outliers(*o), scaling(*s))?;
+                state.save(out).with_context(|| format!("writing {}", out.display()))?;
+                eprintln!(
+                    "shard {shard}: {} samples, {} chunk steps -> {}",
+                    state.header.samples,
+                    state.accumulator.count(),
+                    out.display()
+                );
+                return Ok(());
             }
-            pb.finish_and_clear();
-            let stats = acc.finish(&space.names())?;
-            let norm = Normalizer::new(stats, &space.kinds(), outliers(*o), scaling(*s))?;
-            let label = format!("{:?}", set.meta.embodiment).to_lowercase();
-            let file = StatsFile::new(&label, "action", norm);
-            match out {
-                Some(p) => file.save(p)?,
-                None => println!("{}", file.to_json()?),
-            }
+            let file = single_pass_stats(&set, outliers(*o), scaling(*s))?;
+            let norm = file.features.get("action").context("stats without an `action` entry")?;
+            let filter = set.sample_filter_with(norm)?;
+            eprintln!("{}", filter.summary());
+            write_stats(&file, out.as_deref())?;
+        }
+        DatasetCommand::StatsMerge { states, out } => {
+            let file = merge_state_files(states)?;
+            write_stats(&file, out.as_deref())?;
         }
         DatasetCommand::PlotMarginals { human, robot, out, bins } => {
             let h = TrainSet::open(human)?;
@@ -285,8 +347,103 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             if input.join("meta/trihands.json").exists() {
                 let set = TrainSet::open(input)?;
                 println!("trihands training set: {:?}, {:?}", set.meta.embodiment, set.meta.config);
+                println!("percentile filter {}", set.sample_filter()?.summary());
             }
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+    use trihands_dataset::HumanEpisode;
+    use trihands_geometry::Pose;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: DatasetArgs,
+    }
+
+    fn cli(args: &[&str]) -> Result<DatasetArgs, clap::Error> {
+        Cli::try_parse_from(std::iter::once("dataset").chain(args.iter().copied())).map(|c| c.args)
+    }
+
+    fn human_set(dir: &std::path::Path) -> PathBuf {
+        let episodes: Vec<HumanEpisode> = (0..5)
+            .map(|e| {
+                let n = 35 + 7 * e;
+                HumanEpisode {
+                    task: "stir".into(),
+                    camera_from_tool: (0..n)
+                        .map(|t| {
+                            let s = t as f64 / 30.0 + e as f64;
+                            Pose::translation(0.3 + 0.1 * s.sin(), 0.05 * s.cos(), 0.4 + 0.01 * s)
+                        })
+                        .collect(),
+                    world_from_camera: vec![Pose::identity(); n],
+                    images: None,
+                }
+            })
+            .collect();
+        let set = build_human(&episodes, 30, &BuildConfig::default(), serde_json::Value::Null).unwrap();
+        let root = dir.join("human");
+        set.write(&root).unwrap();
+        root
+    }
+
+    #[test]
+    fn sharded_stats_merge_to_the_single_pass_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = human_set(dir.path());
+        let root_s = root.to_str().unwrap();
+        let single = dir.path().join("single.json");
+        run(&cli(&["stats", root_s, "--outliers", "drop", "--out", single.to_str().unwrap()]).unwrap()).unwrap();
+        // 7 shards over 5 episodes: two shards are empty, which must not matter.
+        for n in [1usize, 2, 7] {
+            let mut states = Vec::new();
+            for i in (0..n).rev() {
+                let p = dir.path().join(format!("s{i}of{n}.state"));
+                let shard = format!("{i}/{n}");
+                let args = ["stats", root_s, "--outliers", "drop", "--shard", &shard, "--out", p.to_str().unwrap()];
+                run(&cli(&args).unwrap()).unwrap();
+                states.push(p.to_str().unwrap().to_string());
+            }
+            let merged = dir.path().join(format!("merged{n}.json"));
+            let mut args = vec!["stats-merge", "--out", merged.to_str().unwrap()];
+            args.extend(states.iter().map(String::as_str));
+            run(&cli(&args).unwrap()).unwrap();
+            assert_eq!(std::fs::read(&merged).unwrap(), std::fs::read(&single).unwrap(), "{n} shards");
+            // Missing shard: a clear error naming it.
+            if n > 1 {
+                let err = run(&cli(&["stats-merge", &states[0]]).unwrap()).unwrap_err().to_string();
+                assert!(err.contains("missing"), "{err}");
+            }
+        }
+        let file = StatsFile::load(&single).unwrap();
+        assert_eq!(file.features["action"].mode, OutlierMode::Drop);
+        // The set's own (build-time, clip) stats equal a recomputation in clip mode.
+        let set = TrainSet::open(&root).unwrap();
+        let clip = single_pass_stats(&set, OutlierMode::Clip, Scaling::MeanCentred).unwrap();
+        assert_eq!(clip.to_json().unwrap(), set.stats.to_json().unwrap());
+    }
+
+    #[test]
+    fn shard_argument_errors_are_clear() {
+        for (bad, why) in [("3/3", "below 3"), ("1", "no `/`"), ("a/2", "index"), ("0/0", "at least 1")] {
+            let err = cli(&["stats", "x", "--shard", bad, "--out", "y"]).err().unwrap().to_string();
+            assert!(err.contains(why) && err.contains(bad), "{bad}: {err}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let root = human_set(dir.path());
+        let err = run(&cli(&["stats", root.to_str().unwrap(), "--shard", "0/2"]).unwrap()).unwrap_err();
+        assert!(err.to_string().contains("--out"), "{err}");
+        let junk = dir.path().join("junk.state");
+        std::fs::write(&junk, b"not a state").unwrap();
+        let err = run(&cli(&["stats-merge", junk.to_str().unwrap()]).unwrap()).unwrap_err();
+        assert!(err.to_string().contains("not a `trihands-stats-shard/1`"), "{err}");
+    }
 }
