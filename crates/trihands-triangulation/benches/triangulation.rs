@@ -1,6 +1,6 @@
 //! Throughput of the triangulation pipeline (acceptance 5): 6 cameras (Aria Fisheye624 ego + 5 KB4 exo) ×
 //! 21 joints × both hands, σ = 1 px with ≈10 % gross outliers, full algorithm (all 31 subsets + Huber
-//! refinement), and the DLT alone.
+//! refinement), and the DLT alone (one thread, and both cores).
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -81,6 +81,16 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The same DLT over both cores (the library's take-level runs are parallel over frames).
+    g.bench_function(BenchmarkId::from_parameter("dlt_inverse_iteration_rayon"), |b| {
+        b.iter(|| {
+            points.par_chunks(256).for_each(|chunk| {
+                for (ps, xs) in chunk {
+                    black_box(triangulate(ps, xs, DltSolver::InverseIteration));
+                }
+            })
+        })
+    });
     g.finish();
 }
 

@@ -47,7 +47,16 @@ impl NormalTerm {
     /// The term of a view with projection `P` and observation `(x, y)`.
     pub fn new(projection: &Matrix3x4<f64>, observation: &Vector2<f64>) -> Self {
         let [a1, a2] = dlt_rows(projection, observation);
-        Self(a1 * a1.transpose() + a2 * a2.transpose())
+        // The 10 distinct entries of the symmetric sum, mirrored.
+        let mut m = Matrix4::zeros();
+        for c in 0..4 {
+            for r in c..4 {
+                let v = a1[r] * a1[c] + a2[r] * a2[c];
+                m[(r, c)] = v;
+                m[(c, r)] = v;
+            }
+        }
+        Self(m)
     }
 }
 

@@ -21,6 +21,9 @@
 //! W = 2(cx + 0.5), H = 2(cy + 0.5) (the principal point is taken as the image centre) — this only sets the
 //! threshold τ = 0.01·max(W, H). The ego camera is the one whose name starts with `aria`.
 //!
+//! **Raw Ego-Exo4D take** (a directory with `egoexo_take.json`): calibration files plus a detector's keypoints;
+//! see [`crate::egoexo_raw`].
+//!
 //! A **manifest** is a text file with one take path (either kind, relative to the manifest) per line; `#`
 //! starts a comment.
 //!
@@ -150,51 +153,8 @@ pub fn read_trihands_take(dir: &Path) -> Result<Take> {
     let index_of = |name: &str| cameras.iter().position(|c| c.name == name);
     let n = cameras.len();
 
-    // Keypoints, grouped by frame.
     let kp_path = dir.join("keypoints.jsonl");
-    let mut frames: BTreeMap<u64, [Option<Vec<CameraHandKeypoints>>; 2]> = BTreeMap::new();
-    for_each_line(&kp_path, |line_no, line| {
-        let rec: KeypointLine = serde_json::from_str(line)
-            .map_err(|e| TriangulationError::parse(&kp_path, format!("line {line_no}"), e))?;
-        let Some(c) = index_of(&rec.camera) else {
-            return Err(TriangulationError::UnknownCamera {
-                path: kp_path.clone(),
-                record: format!("line {line_no}"),
-                camera: rec.camera,
-            });
-        };
-        let hand = Hand::parse(&rec.hand).ok_or_else(|| {
-            TriangulationError::parse(&kp_path, format!("line {line_no}"), format!("unknown hand {:?}", rec.hand))
-        })?;
-        if rec.keypoints.len() != NUM_JOINTS {
-            return Err(TriangulationError::parse(
-                &kp_path,
-                format!("line {line_no}"),
-                format!("{} keypoints, expected {NUM_JOINTS}", rec.keypoints.len()),
-            ));
-        }
-        let mut kps: CameraHandKeypoints = [None; NUM_JOINTS];
-        for (j, k) in rec.keypoints.iter().enumerate() {
-            kps[j] = match k.as_deref() {
-                None => None,
-                Some([u, v]) => Some(Keypoint { pixel: Vector2::new(*u, *v), confidence: None }),
-                Some([u, v, c]) => Some(Keypoint { pixel: Vector2::new(*u, *v), confidence: Some(*c) }),
-                Some(other) => {
-                    return Err(TriangulationError::parse(
-                        &kp_path,
-                        format!("line {line_no}"),
-                        format!("keypoint {j} has {} values, expected 2 or 3", other.len()),
-                    ));
-                }
-            };
-        }
-        let entry = frames.entry(rec.frame).or_default();
-        let per_cam = entry[hand.index()].get_or_insert_with(|| vec![[None; NUM_JOINTS]; n]);
-        if let Some(slot) = per_cam.get_mut(c) {
-            *slot = kps;
-        }
-        Ok(())
-    })?;
+    let frames = read_keypoint_lines(&kp_path, &index_of, n, &[])?;
 
     // Per-frame poses.
     let mut poses: BTreeMap<u64, Vec<Option<Pose>>> = BTreeMap::new();
@@ -241,6 +201,67 @@ pub fn read_trihands_take(dir: &Path) -> Result<Take> {
         .map(|(frame, hands)| TakeFrame { frame, world_from_camera: poses.remove(&frame).unwrap_or_default(), hands })
         .collect();
     Ok(Take { name: tj.name, cameras, ego, frames })
+}
+
+/// Per frame, per hand, per camera keypoints.
+pub(crate) type FrameKeypoints = BTreeMap<u64, [Option<Vec<CameraHandKeypoints>>; 2]>;
+
+/// Reads a trihands `keypoints.jsonl` (see the module docs) for a rig of `n` cameras named by `index_of`;
+/// lines of the `ignored` cameras (known, but left out of the rig) are skipped.
+pub(crate) fn read_keypoint_lines(
+    kp_path: &Path,
+    index_of: &dyn Fn(&str) -> Option<usize>,
+    n: usize,
+    ignored: &[String],
+) -> Result<FrameKeypoints> {
+    let kp_path = kp_path.to_path_buf();
+    let mut frames: FrameKeypoints = BTreeMap::new();
+    for_each_line(&kp_path, |line_no, line| {
+        let rec: KeypointLine = serde_json::from_str(line)
+            .map_err(|e| TriangulationError::parse(&kp_path, format!("line {line_no}"), e))?;
+        if ignored.contains(&rec.camera) {
+            return Ok(());
+        }
+        let Some(c) = index_of(&rec.camera) else {
+            return Err(TriangulationError::UnknownCamera {
+                path: kp_path.clone(),
+                record: format!("line {line_no}"),
+                camera: rec.camera,
+            });
+        };
+        let hand = Hand::parse(&rec.hand).ok_or_else(|| {
+            TriangulationError::parse(&kp_path, format!("line {line_no}"), format!("unknown hand {:?}", rec.hand))
+        })?;
+        if rec.keypoints.len() != NUM_JOINTS {
+            return Err(TriangulationError::parse(
+                &kp_path,
+                format!("line {line_no}"),
+                format!("{} keypoints, expected {NUM_JOINTS}", rec.keypoints.len()),
+            ));
+        }
+        let mut kps: CameraHandKeypoints = [None; NUM_JOINTS];
+        for (j, k) in rec.keypoints.iter().enumerate() {
+            kps[j] = match k.as_deref() {
+                None => None,
+                Some([u, v]) => Some(Keypoint { pixel: Vector2::new(*u, *v), confidence: None }),
+                Some([u, v, c]) => Some(Keypoint { pixel: Vector2::new(*u, *v), confidence: Some(*c) }),
+                Some(other) => {
+                    return Err(TriangulationError::parse(
+                        &kp_path,
+                        format!("line {line_no}"),
+                        format!("keypoint {j} has {} values, expected 2 or 3", other.len()),
+                    ));
+                }
+            };
+        }
+        let entry = frames.entry(rec.frame).or_default();
+        let per_cam = entry[hand.index()].get_or_insert_with(|| vec![[None; NUM_JOINTS]; n]);
+        if let Some(slot) = per_cam.get_mut(c) {
+            *slot = kps;
+        }
+        Ok(())
+    })?;
+    Ok(frames)
 }
 
 /// Writes a take as a trihands take directory (inverse of [`read_trihands_take`]); used to convert other sources
@@ -488,15 +509,20 @@ pub fn egoexo_camera_pose_path(annotation: &Path) -> Option<PathBuf> {
     Some(split.join("camera_pose").join(file))
 }
 
-/// Reads a take from a path: a trihands take directory, or an Ego-Exo4D hand annotation JSON.
+/// Reads a take from a path: a trihands take directory, a raw Ego-Exo4D take directory
+/// ([`crate::egoexo_raw`]), or an Ego-Exo4D hand annotation JSON.
 pub fn read_take(path: &Path) -> Result<Take> {
     if path.is_dir() {
         if is_trihands_take(path) {
             return read_trihands_take(path);
         }
+        if crate::egoexo_raw::is_raw_take(path) {
+            return crate::egoexo_raw::read_raw_take(path);
+        }
         return Err(TriangulationError::InvalidInput(format!(
-            "{}: not a take directory (no take.json)",
-            path.display()
+            "{}: not a take directory (no take.json or {})",
+            path.display(),
+            crate::egoexo_raw::RAW_TAKE_FILE
         )));
     }
     let pose = egoexo_camera_pose_path(path).ok_or_else(|| {

@@ -13,6 +13,8 @@
 //! * [`pipeline`] — a whole take (rayon over frames) and its summary.
 //! * [`take`], [`io`], [`batch`] — the take representation, readers (trihands take directory, Ego-Exo4D hand
 //!   annotations), parquet/summary writers, manifests and `--shard i/n` runs (rayon over takes).
+//! * [`egoexo_raw`] — a raw Ego-Exo4D take (gopro_calibs.csv, Aria calibration, MPS trajectory, timesync.csv)
+//!   with a 2-D detector's keypoints.
 //! * [`synthetic`] — a seeded synthetic rig (Aria Fisheye624 ego camera on a moving head, 4–5 GoPro-like
 //!   fisheye exo cameras) with two hands and realistic corruptions, for tests, benches and the demo.
 //! * [`joints`] — the Ego-Exo4D 21-joint order.
@@ -61,6 +63,7 @@
 pub mod accuracy;
 pub mod batch;
 pub mod dlt;
+pub mod egoexo_raw;
 pub mod error;
 pub mod io;
 pub mod joints;
