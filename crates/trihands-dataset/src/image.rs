@@ -220,28 +220,65 @@ impl ImagePipeline {
 
 /// Per-output-sample taps of a triangle filter widened by the downscale ratio (area-aware, like
 /// `image`'s `FilterType::Triangle` and PIL's bilinear), with edge replication; `taps` per output.
+///
+/// The window of `⌈2·support⌉ + 1` candidate taps always holds some zero weights at its ends; they are
+/// trimmed (to the widest non-zero span over all outputs, the rest padded with zero weights at the end), which
+/// changes no sum (`acc + 0·x == acc` for the non-negative sums here) and saves a quarter to a third of the work
+/// near 1:1 scales.
 fn filter_taps(src_len: u32, out_len: u32) -> (Vec<usize>, Vec<f32>, usize) {
     let scale = f64::from(src_len) / f64::from(out_len);
     let support = scale.max(1.0);
-    let taps = (2.0 * support).ceil() as usize + 1;
-    let mut index = vec![0usize; out_len as usize * taps];
-    let mut weight = vec![0.0f32; out_len as usize * taps];
-    for i in 0..out_len as usize {
+    let window = (2.0 * support).ceil() as usize + 1;
+    let n = out_len as usize;
+    let mut index = vec![0usize; n * window];
+    let mut weight = vec![0.0f32; n * window];
+    let mut w = vec![0.0f64; window];
+    for i in 0..n {
         let centre = (i as f64 + 0.5) * scale - 0.5;
         let first = (centre - support).floor() as i64 + 1;
         let mut total = 0.0;
-        let mut w = vec![0.0f64; taps];
         for (k, wk) in w.iter_mut().enumerate() {
             let j = first + k as i64;
             *wk = (1.0 - ((j as f64 - centre) / support).abs()).max(0.0);
             total += *wk;
-            index[i * taps + k] = j.clamp(0, i64::from(src_len) - 1) as usize;
+            index[i * window + k] = j.clamp(0, i64::from(src_len) - 1) as usize;
         }
         for (k, wk) in w.iter().enumerate() {
-            weight[i * taps + k] = if total > 0.0 { (wk / total) as f32 } else { 0.0 };
+            weight[i * window + k] = if total > 0.0 { (wk / total) as f32 } else { 0.0 };
         }
     }
-    (index, weight, taps)
+    // Non-zero span of each output, then the widest one.
+    let spans: Vec<(usize, usize)> = weight
+        .chunks_exact(window)
+        .map(|wt| {
+            let lo = wt.iter().position(|&v| v != 0.0).unwrap_or(0);
+            let hi = wt.iter().rposition(|&v| v != 0.0).map_or(lo, |h| h + 1);
+            (lo, hi)
+        })
+        .collect();
+    let taps = spans.iter().map(|(lo, hi)| hi - lo).max().unwrap_or(0).max(1);
+    let mut tight_index = vec![0usize; n * taps];
+    let mut tight_weight = vec![0.0f32; n * taps];
+    for (i, &(lo, hi)) in spans.iter().enumerate() {
+        for k in lo..hi {
+            tight_index[i * taps + k - lo] = index[i * window + k];
+            tight_weight[i * taps + k - lo] = weight[i * window + k];
+        }
+        // Padding taps repeat the last index with weight 0.
+        for k in hi - lo..taps {
+            tight_index[i * taps + k] = index[i * window + hi.max(1) - 1];
+        }
+    }
+    (tight_index, tight_weight, taps)
+}
+
+/// `v.round() as u8` for `v` in `[0, 255]`, bit for bit (round half away from zero), without the libm
+/// `roundf` call that baseline x86-64 code makes for `f32::round`: the truncation is exact and so is
+/// `v − trunc(v)`.
+#[inline]
+fn round_u8(v: f32) -> u8 {
+    let t = v as u8;
+    if v - f32::from(t) >= 0.5 { t + 1 } else { t }
 }
 
 /// Resamples the square `side × side` at `(x0, y0)` of `img` to `out × out` (separable triangle filter).
@@ -251,20 +288,25 @@ fn resample_square(img: &RgbImage, x0: u32, y0: u32, side: u32, out: u32) -> Rgb
     let (hi, hw, ht) = filter_taps(side, out);
     let (vi, vw, vt) = filter_taps(side, out);
     let (side_u, out_u) = (side as usize, out as usize);
-    // Horizontal pass over the rows the vertical pass needs (all of the crop).
+    // Horizontal pass over the rows the vertical pass needs (all of the crop). Each row is converted to f32
+    // once (exact), rather than once per tap.
     let mut tmp = vec![0.0f32; side_u * out_u * 3];
+    let mut row = vec![0.0f32; side_u * 3];
     for r in 0..side_u {
-        let row = &raw[((y0 as usize + r) * w as usize + x0 as usize) * 3..];
+        let start = ((y0 as usize + r) * w as usize + x0 as usize) * 3;
+        for (f, &b) in row.iter_mut().zip(&raw[start..start + side_u * 3]) {
+            *f = f32::from(b);
+        }
         let dst = &mut tmp[r * out_u * 3..(r + 1) * out_u * 3];
-        for x in 0..out_u {
+        for (x, out_px) in dst.chunks_exact_mut(3).enumerate() {
             let mut acc = [0.0f32; 3];
-            for k in 0..ht {
-                let (j, wt) = (hi[x * ht + k] * 3, hw[x * ht + k]);
-                acc[0] += wt * f32::from(row[j]);
-                acc[1] += wt * f32::from(row[j + 1]);
-                acc[2] += wt * f32::from(row[j + 2]);
+            for (&j, &wt) in hi[x * ht..(x + 1) * ht].iter().zip(&hw[x * ht..(x + 1) * ht]) {
+                let px = &row[j * 3..j * 3 + 3];
+                acc[0] += wt * px[0];
+                acc[1] += wt * px[1];
+                acc[2] += wt * px[2];
             }
-            dst[x * 3..x * 3 + 3].copy_from_slice(&acc);
+            out_px.copy_from_slice(&acc);
         }
     }
     let mut outbuf = vec![0u8; out_u * out_u * 3];
@@ -279,7 +321,7 @@ fn resample_square(img: &RgbImage, x0: u32, y0: u32, side: u32, out: u32) -> Rgb
             }
         }
         for (o, a) in outbuf[y * out_u * 3..(y + 1) * out_u * 3].iter_mut().zip(&acc) {
-            *o = a.round().clamp(0.0, 255.0) as u8;
+            *o = round_u8(a.clamp(0.0, 255.0));
         }
     }
     RgbImage::from_raw(out, out, outbuf).unwrap_or_else(|| RgbImage::new(out, out))
@@ -301,7 +343,7 @@ fn jitter(img: &mut RgbImage, brightness: f32, contrast: f32, saturation: f32) {
         }
         let g = 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
         for k in 0..3 {
-            p[k] = ((c[k] - g) * saturation + g).clamp(0.0, 255.0).round() as u8;
+            p[k] = round_u8(((c[k] - g) * saturation + g).clamp(0.0, 255.0));
         }
     }
 }
@@ -380,6 +422,54 @@ mod tests {
         }
         let flat = RgbImage::from_pixel(50, 50, Rgb([10, 200, 77]));
         assert!(resample_square(&flat, 0, 0, 50, 17).pixels().all(|p| p.0 == [10, 200, 77]));
+    }
+
+    #[test]
+    fn trimmed_taps_keep_every_non_zero_weight_in_order() {
+        // The untrimmed window, as the filter was first written.
+        fn window_taps(src_len: u32, out_len: u32) -> Vec<Vec<(usize, f32)>> {
+            let scale = f64::from(src_len) / f64::from(out_len);
+            let support = scale.max(1.0);
+            let taps = (2.0 * support).ceil() as usize + 1;
+            (0..out_len as usize)
+                .map(|i| {
+                    let centre = (i as f64 + 0.5) * scale - 0.5;
+                    let first = (centre - support).floor() as i64 + 1;
+                    let w: Vec<f64> = (0..taps)
+                        .map(|k| (1.0 - (((first + k as i64) as f64 - centre) / support).abs()).max(0.0))
+                        .collect();
+                    let total: f64 = w.iter().sum();
+                    (0..taps)
+                        .map(|k| {
+                            let j = (first + k as i64).clamp(0, i64::from(src_len) - 1) as usize;
+                            (j, if total > 0.0 { (w[k] / total) as f32 } else { 0.0 })
+                        })
+                        .filter(|(_, wt)| *wt != 0.0)
+                        .collect()
+                })
+                .collect()
+        }
+        for (src, out) in [(252, 224), (214, 224), (1408, 224), (1200, 224), (7, 3), (3, 7), (224, 224), (1, 5)] {
+            let (index, weight, taps) = filter_taps(src, out);
+            for (i, want) in window_taps(src, out).iter().enumerate() {
+                let got: Vec<(usize, f32)> =
+                    (0..taps).map(|k| (index[i * taps + k], weight[i * taps + k])).filter(|p| p.1 != 0.0).collect();
+                assert_eq!(&got, want, "{src} -> {out}, output {i}");
+                assert!(index[i * taps..(i + 1) * taps].iter().all(|&j| j < src as usize));
+            }
+        }
+    }
+
+    #[test]
+    fn round_u8_is_round_half_away() {
+        for v in [0.0f32, 0.49999997, 0.5, 0.50000006, 1.5, 2.5, 127.49999, 127.5, 254.49998, 254.5, 255.0] {
+            assert_eq!(round_u8(v), v.round() as u8, "{v}");
+        }
+        let (lo, hi) = (0.0f32.to_bits(), 255.0f32.to_bits());
+        for bits in (lo..=hi).step_by(4099) {
+            let v = f32::from_bits(bits);
+            assert_eq!(round_u8(v), v.round() as u8, "{v}");
+        }
     }
 
     #[test]
