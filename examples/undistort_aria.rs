@@ -8,22 +8,14 @@ use image::{Rgb, RgbImage};
 use nalgebra::{Rotation3, Vector2};
 use trihands_geometry::extent::{self, Axis};
 use trihands_geometry::undistort::{Interpolation, RemapTable};
-use trihands_geometry::{CameraModel, Fisheye624, ImageSize, Pinhole};
+use trihands_geometry::{CameraModel, ImageSize, Pinhole};
 
 fn main() -> Result<()> {
     let out = std::env::args().nth(1).unwrap_or_else(|| "example-out".to_owned());
     std::fs::create_dir_all(&out)?;
 
     // The real Aria RGB calibration of the MPS sample, at 1408² (raw orientation).
-    let aria = Fisheye624::new(
-        [
-            609.099, 714.494, 705.405, 0.41535, -0.46661, 0.03941, 1.30498, -1.76827, 0.65260, 7.80e-5, 6.02e-4,
-            -1.115e-3, 6.17e-4, -2.339e-3, 1.661e-3,
-        ],
-        ImageSize::new(1408, 1408),
-        1.0,
-        Some(707.5),
-    )?;
+    let aria = trihands_geometry::calib::aria::mps_sample_rgb_1408()?;
     let robot = Pinhole::new(616.0, 616.0, 319.5, 239.5, ImageSize::new(640, 480))?;
 
     // A checkerboard 0.5 m in front of the head camera, seen through the fisheye.

@@ -183,15 +183,7 @@ const SYNTHETIC_MANO_NPZ: &[u8] = include_bytes!("../../../../fixtures/mano/synt
 
 /// The Aria RGB camera of the MPS sample at 1408² (cameras.md §4.1), the human's head-mounted fisheye.
 pub fn aria_rgb_1408() -> Result<Fisheye624> {
-    Ok(Fisheye624::new(
-        [
-            609.099, 714.494, 705.405, 0.41535, -0.46661, 0.03941, 1.30498, -1.76827, 0.65260, 7.80e-5, 6.02e-4,
-            -1.115e-3, 6.17e-4, -2.339e-3, 1.661e-3,
-        ],
-        ImageSize::new(1408, 1408),
-        1.0,
-        Some(707.5),
-    )?)
+    Ok(trihands_geometry::calib::aria::mps_sample_rgb_1408()?)
 }
 
 /// A RealSense-D435i-like robot head camera (640×480, f = 616 px).

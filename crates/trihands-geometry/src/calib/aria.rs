@@ -108,6 +108,21 @@ impl AriaOnlineCalibration {
     }
 }
 
+/// The Aria RGB intrinsics of the MPS sample's online calibration at 1408² (projectaria_tools
+/// `data/gen1/mps_sample/trajectory/online_calibration_v1_1_0.jsonl`, cameras.md §4.1), in Aria's parameter
+/// order f, cx, cy, k0..k5, p0, p1, s0..s3.
+pub const MPS_SAMPLE_RGB_1408_PARAMS: [f64; 15] = [
+    609.099, 714.494, 705.405, 0.41535, -0.46661, 0.03941, 1.30498, -1.76827, 0.65260, 7.80e-5, 6.02e-4, -1.115e-3,
+    6.17e-4, -2.339e-3, 1.661e-3,
+];
+
+/// A real Ego-Exo4D ego camera for examples, demos and tests: [`MPS_SAMPLE_RGB_1408_PARAMS`] at 1408² in raw
+/// orientation, with the RGB default limits rescaled as the VRS data provider does (1.0 rad, valid radius
+/// 1415 · 0.5 = 707.5 px).
+pub fn mps_sample_rgb_1408() -> Result<Fisheye624> {
+    Fisheye624::new(MPS_SAMPLE_RGB_1408_PARAMS, ImageSize::new(1408, 1408), 1.0, Some(707.5))
+}
+
 /// Image size and validity limits of an Aria camera.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AriaCameraConfig {

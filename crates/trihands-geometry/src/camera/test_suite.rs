@@ -9,16 +9,7 @@ use super::*;
 /// Example cameras of every model, including the real Aria RGB 1408 calibration of the MPS sample and the
 /// GoPro row of projectaria_tools' static-calibration test (cameras.md §4.1).
 pub(crate) fn examples() -> Vec<AnyCamera> {
-    let aria_1408 = Fisheye624::new(
-        [
-            609.099, 714.494, 705.405, 0.41535, -0.46661, 0.03941, 1.30498, -1.76827, 0.65260, 7.80e-5, 6.02e-4,
-            -1.115e-3, 6.17e-4, -2.339e-3, 1.661e-3,
-        ],
-        ImageSize::new(1408, 1408),
-        1.0,
-        Some(707.5),
-    )
-    .expect("valid");
+    let aria_1408 = crate::calib::aria::mps_sample_rgb_1408().expect("valid");
     let gopro = KannalaBrandt::new(
         1761.276,
         1761.276,
