@@ -9,7 +9,15 @@
 //! 360 MB for 1M frames × 30 steps × 3 position dimensions), and [`finish`](StatsAccumulator::finish) sorts
 //! them. Mean and standard deviation (population, `ddof = 0`, like numpy and lerobot) are then computed over
 //! the sorted values, so they do not depend on the order (or sharding) in which values arrived: merged stats are
-//! bit-identical to single-pass stats. No approximate sketch is offered.
+//! bit-identical to single-pass stats. Dimensions kept without quantiles (rotation entries, grasp) use exact
+//! sums (Shewchuk partials, correctly rounded at the end), so they too merge bit-identically. No approximate
+//! sketch is offered.
+//!
+//! # Sharded passes
+//! [`StatsAccumulator::to_bytes`] / [`from_bytes`](StatsAccumulator::from_bytes) serialise the state;
+//! [`StatsShard`] is that state plus a header (source, feature, dimension names and kinds, outlier mode,
+//! scaling, which [`Shard`] `i/n`) as a file, and [`merge_shards`] checks that all `n` shards are there exactly
+//! once and agree, then finishes them into the [`StatsFile`] one pass would have written.
 //!
 //! # Normalisation
 //! Per source dataset (human and robot separately), only [`DimKind::Position`] dimensions are normalised;
@@ -19,8 +27,9 @@
 //! [`Scaling::Quantile`] is lerobot's `QUANTILES` mode, `2 (x − q01) / (q99 − q01) − 1`.
 //! Values outside the percentile range are handled by [`OutlierMode`]: `Clip` clamps normalised values to
 //! ±1 (the paper's "filtering" read as clipping), `Drop` leaves values unclamped and reports samples with any
-//! position outside `[q01, q99]` through [`Normalizer::keeps`] so the caller drops them (the paper's
-//! "filtering" read literally). lerobot itself does neither (no clipping). The mode and scaling are written
+//! position outside `[q01, q99]` through [`Normalizer::keeps`]; training sets apply it with
+//! [`TrainSet::sample_filter`](crate::trainset::TrainSet::sample_filter), whose kept indices the samplers draw
+//! from (the paper's "filtering" read literally). lerobot itself does neither (no clipping). The mode and scaling are written
 //! into the JSON stats file. [`Normalizer::denormalize`] inverts [`Normalizer::normalize`] exactly up to
 //! rounding (values that `Clip` clamped come back as the percentile bound).
 
