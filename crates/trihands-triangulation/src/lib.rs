@@ -51,7 +51,10 @@
 //!   never exceeds the DLT start.
 //! * **Search** (`search`): largest sizes first, stopping after the first size that has a valid subset (all
 //!   subsets of that size are evaluated, so ties are broken exactly as an exhaustive search would);
-//!   `exhaustive` evaluates all 2^(C−1) − 1 subsets and gives the same answer.
+//!   `exhaustive` evaluates all 2^(C−1) − 1 subsets and gives the same answer. Either way a subset is rejected
+//!   as soon as its failures exceed what the 95 % rule allows (the denominators are known before any DLT), and
+//!   the joints that failed in earlier subsets of the hand are tried first, so an invalid subset usually costs
+//!   two or three DLTs instead of 21; valid subsets are always evaluated in full.
 //! * **Gap filling** ([`temporal`]): gaps of ≤ `max_gap` (12) frames between two frames that have the joint are
 //!   filled linearly per joint; gaps are measured in frame numbers; leading/trailing gaps stay missing; filled
 //!   joints are flagged. Keypoints below `min_confidence` (default 0: all kept) are ignored.

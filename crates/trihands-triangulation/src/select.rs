@@ -6,6 +6,10 @@
 //! *valid* when at least `min_joint_fraction` (95 %) of the joints meet the per-camera threshold
 //! τ_c = `threshold_fraction`·max(H_c, W_c) (0.01). The largest valid subset wins; its joints are refined
 //! with the Huber loss ([`crate::refine`]). See the crate docs for how every open point is settled.
+//!
+//! Speed without changing results: a subset stops being evaluated once it has more failures than the rule
+//! allows, joints that failed in earlier subsets are tried first, and the mean error used for tie-breaks is
+//! summed per joint in joint order, so the visiting order cannot change which subset wins.
 
 use nalgebra::{Matrix3x4, Point3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
