@@ -1,29 +1,34 @@
 //! The modality-expert backbone: per-expert Q/K/V/O and GeGLU FFN weights, one joint attention.
 //!
 //! Token order is `[vision tokens; proprio token; action tokens]`. Every expert has its own
-//! RMSNorms, a fused `kv` projection (K and V of the single KV head in one matmul), `q` and `o`
-//! projections (no biases) and a fused `gate_up` projection for GeGLU. Attention is multi-query:
-//! with `K` KV heads and `G = heads/K` query heads per KV head, the queries are laid out as
-//! `[B, K, G·T, hd]` so that one batched matmul against `[B, K, hd, T]` computes all heads
-//! without materialising repeated keys/values. RoPE (split-half, openpi) is applied to q and k
-//! with positions `0..T`.
+//! RMSNorms, one fused `qkv` projection (the query heads, then K and V of the KV heads, in one
+//! matmul), an `o` projection (no biases) and a fused `gate_up` projection for GeGLU. Attention
+//! is multi-query: with `K` KV heads and `G = heads/K` query heads per KV head, the queries are
+//! laid out as `[B, K, T·G, hd]` (row `t·G + g`, which for `K = 1` is a free reshape of the
+//! projection output) so that one batched matmul against `[B, K, hd, T]` computes all heads
+//! without materialising repeated keys/values, and the context reshapes back for free. RoPE
+//! (split-half, openpi) is applied to the fused projection as `x·cos + swap(x)·sin` with the
+//! half-swap done by one matmul with a fixed permutation, the `1/√hd` query scale folded
+//! into the query rows of the tables and identity rows for V. Positions are `0..T` unless the caller gives them.
+//!
+//! Everything here runs on burn's autodiff graph, whose per-node cost dominates at the `tiny`
+//! size, so the layer is written to minimise nodes: row-flattened linear layers
+//! ([`crate::layers::linear`]), no repeats, one cat per layer for the token modalities.
 
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{gelu_approximate, softmax};
+use burn::tensor::activation::softmax;
 
 use crate::config::{BackboneConfig, ExpertConfig};
-use crate::layers::RmsNorm;
+use crate::layers::{RmsNorm, gelu_tanh, linear};
 
 /// One layer of one expert.
 #[derive(Module, Debug)]
 pub struct ExpertLayer {
     /// Norm before attention.
     pub pre_attn_norm: RmsNorm,
-    /// `W → heads·hd`.
-    pub q: Linear,
-    /// `W → 2·kv_heads·hd` (K then V).
-    pub kv: Linear,
+    /// `W → (heads + 2·kv_heads)·hd` (queries, then K, then V).
+    pub qkv: Linear,
     /// `heads·hd → W`.
     pub o: Linear,
     /// Norm before the FFN.
@@ -50,8 +55,7 @@ impl Expert {
         let layers = (0..c.depth)
             .map(|_| ExpertLayer {
                 pre_attn_norm: RmsNorm::new(w, device),
-                q: lin(w, c.num_heads * c.head_dim),
-                kv: lin(w, 2 * c.num_kv_heads * c.head_dim),
+                qkv: lin(w, (c.num_heads + 2 * c.num_kv_heads) * c.head_dim),
                 o: lin(c.num_heads * c.head_dim, w),
                 pre_ffw_norm: RmsNorm::new(w, device),
                 gate_up: lin(w, 2 * e.mlp_dim),
@@ -85,32 +89,55 @@ pub struct Backbone {
     pub rope_theta: f64,
 }
 
-/// RoPE cos/sin tables `[1, T, 1, hd/2]` for positions `0..T`.
-fn rope_tables(t: usize, hd: usize, theta: f64, device: &Device) -> (Tensor<4>, Tensor<4>) {
+/// RoPE tables `[Bp, T, heads + 2·kv_heads, hd]` for `x·cos + swap(x)·sin` on the whole fused
+/// projection: `cos = [c, c]`, `sin = [−s, s]` per query/key head (split-half), query heads
+/// scaled by `q_scale`, value heads passed through (`cos = 1`, `sin = 0`). `positions` holds
+/// `Bp·T` positions (`Bp = 1`: shared by the batch).
+fn rope_tables(
+    positions: &[usize],
+    t: usize,
+    (hq, kvh, hd): (usize, usize, usize),
+    theta: f64,
+    q_scale: f64,
+    device: &Device,
+) -> (Tensor<4>, Tensor<4>) {
     let half = hd / 2;
-    let mut cos = vec![0f32; t * half];
-    let mut sin = vec![0f32; t * half];
-    for p in 0..t {
-        for i in 0..half {
-            let timescale = theta.powf(2.0 * i as f64 / hd as f64);
-            let a = p as f64 / timescale;
-            cos[p * half + i] = a.cos() as f32;
-            sin[p * half + i] = a.sin() as f32;
+    let heads = hq + 2 * kvh;
+    let bp = positions.len() / t.max(1);
+    let inv: Vec<f64> = (0..half).map(|i| theta.powf(-2.0 * i as f64 / hd as f64)).collect();
+    let max_p = positions.iter().copied().max().unwrap_or(0);
+    // sin/cos once per distinct position
+    let sc: Vec<(f64, f64)> = (0..=max_p).flat_map(|p| inv.iter().map(move |f| (p as f64 * f).sin_cos())).collect();
+    let mut cos = vec![0f32; bp * t * heads * hd];
+    let mut sin = vec![0f32; bp * t * heads * hd];
+    for (row, &p) in positions.iter().enumerate() {
+        for h in 0..heads {
+            let at = (row * heads + h) * hd;
+            if h >= hq + kvh {
+                cos[at..at + hd].fill(1.0);
+                continue;
+            }
+            let scale = if h < hq { q_scale } else { 1.0 };
+            for (i, &(s, c)) in sc[p * half..(p + 1) * half].iter().enumerate() {
+                cos[at + i] = (c * scale) as f32;
+                cos[at + half + i] = (c * scale) as f32;
+                sin[at + i] = (-s * scale) as f32;
+                sin[at + half + i] = (s * scale) as f32;
+            }
         }
     }
-    let mk = |v: Vec<f32>| Tensor::<1>::from_floats(v.as_slice(), device).reshape([1, t, 1, half]);
+    let mk = |v: Vec<f32>| Tensor::<1>::from_floats(v.as_slice(), device).reshape([bp, t, heads, hd]);
     (mk(cos), mk(sin))
 }
 
-/// Split-half rotary embedding of `x: [B, T, heads, hd]`.
-fn apply_rope(x: Tensor<4>, cos: &Tensor<4>, sin: &Tensor<4>) -> Tensor<4> {
-    let hd = x.dims()[3];
+/// The `[hd, hd]` permutation with `x·P = [x₂, x₁]` (halves swapped; exact in floating point).
+fn half_swap(hd: usize, device: &Device) -> Tensor<2> {
     let half = hd / 2;
-    let x1 = x.clone().narrow(3, 0, half);
-    let x2 = x.narrow(3, half, half);
-    let a = x1.clone() * cos.clone() - x2.clone() * sin.clone();
-    let b = x2 * cos.clone() + x1 * sin.clone();
-    Tensor::cat(vec![a, b], 3)
+    let mut p = vec![0f32; hd * hd];
+    for j in 0..hd {
+        p[j * hd + (j + half) % hd] = 1.0;
+    }
+    Tensor::<1>::from_floats(p.as_slice(), device).reshape([hd, hd])
 }
 
 impl Backbone {
@@ -133,57 +160,75 @@ impl Backbone {
 
     /// Runs all layers. `xs` are the token sequences of the three experts (`[B, T_i, W_i]`),
     /// `bias` the additive attention bias `[B, 1, T, T]` (0 = may attend, large negative = masked),
-    /// `T = ΣT_i`. Returns the final-normed outputs of each expert.
+    /// `T = ΣT_i`; RoPE positions are `0..T`. Returns the final-normed outputs of each expert.
     pub fn forward(&self, xs: [Tensor<3>; 3], bias: Tensor<4>) -> [Tensor<3>; 3] {
+        self.forward_at(xs, bias, None)
+    }
+
+    /// [`Backbone::forward`] with per-sample RoPE positions (`positions[b·T + i]`, `None`: `0..T`
+    /// for every sample). Lets samples whose sequences carry masked padding tokens keep the
+    /// positions they would have without the padding.
+    pub fn forward_at(&self, xs: [Tensor<3>; 3], bias: Tensor<4>, positions: Option<&[usize]>) -> [Tensor<3>; 3] {
         let [b, _, _] = xs[0].dims();
+        let dev = xs[0].device();
         let lens: Vec<usize> = xs.iter().map(|x| x.dims()[1]).collect();
         let t: usize = lens.iter().sum();
-        let (hq, kvh, hd) = (self.num_heads, self.num_kv_heads, self.head_dim);
-        let g = hq / kvh.max(1);
-        let (cos, sin) = rope_tables(t, hd, self.rope_theta, &xs[0].device());
-        // Rows of the score matrix are (group, query) pairs: tile the bias over the groups once.
-        let bias = if g > 1 { bias.repeat_dim(2, g) } else { bias };
-        let scale = (hd as f64).powf(-0.5);
+        let (hq, kvh, hd) = (self.num_heads, self.num_kv_heads.max(1), self.head_dim);
+        let g = hq / kvh;
+        let shared: Vec<usize> = (0..t).collect();
+        let positions = match positions {
+            Some(p) if p.len() == b * t => p,
+            _ => shared.as_slice(),
+        };
+        let (cos, sin) = rope_tables(positions, t, (hq, kvh, hd), self.rope_theta, (hd as f64).powf(-0.5), &dev);
+        let swap = half_swap(hd, &dev);
+        // Score rows are (query, group) pairs, row t·G + g: tile the bias over the groups once
+        // (a constant, so no graph node).
+        let bias = bias.reshape([b, t, 1, t]).repeat_dim(2, g).reshape([b, 1, t * g, t]);
         let mut xs = xs;
         let experts = self.experts();
         for l in 0..experts[0].layers.len() {
-            let layers: Vec<&ExpertLayer> = experts.iter().map(|e| &e.layers[l]).collect();
-            let mut qs = Vec::with_capacity(3);
-            let mut kvs = Vec::with_capacity(3);
-            for (x, layer) in xs.iter().zip(&layers) {
-                let h = layer.pre_attn_norm.forward(x.clone());
-                qs.push(layer.q.forward(h.clone()));
-                kvs.push(layer.kv.forward(h));
-            }
-            let q = Tensor::cat(qs, 1).reshape([b, t, hq, hd]);
-            let kv = Tensor::cat(kvs, 1);
-            let k = kv.clone().narrow(2, 0, kvh * hd).reshape([b, t, kvh, hd]);
-            let v = kv.narrow(2, kvh * hd, kvh * hd).reshape([b, t, kvh, hd]);
-            let q = apply_rope(q, &cos, &sin).mul_scalar(scale);
-            let k = apply_rope(k, &cos, &sin);
-            // q: [B, T, K, G, hd] → [B, K, G, T, hd] → [B, K, G·T, hd]
-            let q = q.reshape([b, t, kvh, g, hd]).permute([0, 2, 3, 1, 4]).reshape([b, kvh, g * t, hd]);
-            let k = k.permute([0, 2, 3, 1]); // [B, K, hd, T]
-            let v = v.swap_dims(1, 2); // [B, K, T, hd]
-            let att = softmax(q.matmul(k) + bias.clone(), 3);
-            let ctx = att.matmul(v).reshape([b, kvh, g, t, hd]).permute([0, 3, 1, 2, 4]).reshape([b, t, hq * hd]);
+            let layers: [&ExpertLayer; 3] = std::array::from_fn(|i| &experts[i].layers[l]);
+            let qkv: Vec<Tensor<3>> = xs
+                .iter()
+                .zip(&layers)
+                .map(|(x, layer)| linear(&layer.qkv, layer.pre_attn_norm.forward(x.clone())))
+                .collect();
+            // RoPE over the whole contiguous projection (V rows have cos = 1, sin = 0), so the
+            // half-swap is a free reshape and one matmul; then q, k, v are views.
+            let heads = hq + 2 * kvh;
+            let qkv = Tensor::cat(qkv, 1);
+            let swapped = qkv.clone().reshape([b * t * heads, hd]).matmul(swap.clone()).reshape([b, t, heads, hd]);
+            let qkv = qkv.reshape([b, t, heads, hd]) * cos.clone() + swapped * sin.clone();
+            let q = qkv.clone().narrow(2, 0, hq);
+            let k = qkv.clone().narrow(2, hq, kvh);
+            let v = qkv.narrow(2, hq + kvh, kvh);
+            let (q, k, v) = if kvh == 1 {
+                (q.reshape([b, 1, t * g, hd]), k.reshape([b, 1, t, hd]), v.reshape([b, 1, t, hd]))
+            } else {
+                // [B, T, K, G·hd] → [B, K, T, G·hd] → [B, K, T·G, hd]
+                let q = q.reshape([b, t, kvh, g * hd]).swap_dims(1, 2).reshape([b, kvh, t * g, hd]);
+                (q, k.swap_dims(1, 2), v.swap_dims(1, 2))
+            };
+            let att = softmax(q.matmul(k.swap_dims(2, 3)) + bias.clone(), 3);
+            let ctx = att.matmul(v); // [B, K, T·G, hd]
+            let ctx = if kvh == 1 {
+                ctx.reshape([b, t, hq * hd])
+            } else {
+                ctx.reshape([b, kvh, t, g * hd]).swap_dims(1, 2).reshape([b, t, hq * hd])
+            };
             let mut start = 0;
-            let mut next = Vec::with_capacity(3);
-            for ((x, layer), &len) in xs.into_iter().zip(&layers).zip(&lens) {
+            xs = std::array::from_fn(|i| {
+                let (x, layer, len) = (xs[i].clone(), layers[i], lens[i]);
                 let c = ctx.clone().narrow(1, start, len);
                 start += len;
-                let x = x + layer.o.forward(c);
-                let h = layer.pre_ffw_norm.forward(x.clone());
-                let gu = layer.gate_up.forward(h);
+                let x = x + linear(&layer.o, c);
+                let gu = linear(&layer.gate_up, layer.pre_ffw_norm.forward(x.clone()));
                 let i = gu.dims()[2] / 2;
                 let gate = gu.clone().narrow(2, 0, i);
                 let up = gu.narrow(2, i, i);
-                next.push(x + layer.down.forward(gelu_approximate(gate) * up));
-            }
-            xs = match <[Tensor<3>; 3]>::try_from(next) {
-                Ok(a) => a,
-                Err(_) => unreachable!("three experts in, three out"),
-            };
+                x + linear(&layer.down, gelu_tanh(gate) * up)
+            });
         }
         let [a, p, c] = xs;
         [

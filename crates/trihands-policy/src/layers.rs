@@ -1,9 +1,39 @@
-//! Small building blocks: RMSNorm, LeakyReLU MLP heads, sin/cos embeddings.
+//! Small building blocks: RMSNorm, LeakyReLU MLP heads, sin/cos embeddings, and two kernels
+//! shaped for burn's CPU backend (row-flattened linear layers, a sigmoid-form tanh-GELU).
 
 use burn::module::Param;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::leaky_relu;
+use burn::tensor::activation::{leaky_relu, sigmoid};
+
+/// `l` applied to the last axis of `x` as one `[rows, in] × [in, out]` product.
+///
+/// burn's `Linear::forward` keeps a rank-3 input batched when its rows are not much fewer
+/// than its columns, so flex runs one small GEMM per batch element forward and, backward, one
+/// weight-gradient GEMM per batch element plus a reduction over the batch. Flattening the
+/// leading axes first makes each of those a single GEMM (the same sums).
+pub fn linear<const D: usize>(l: &Linear, x: Tensor<D>) -> Tensor<D> {
+    if D <= 2 {
+        return l.forward(x);
+    }
+    let dims = x.dims();
+    let rows: usize = dims[..D - 1].iter().product();
+    let y = l.forward(x.reshape([rows, dims[D - 1]]));
+    let out = y.dims()[1];
+    let shape: [usize; D] = std::array::from_fn(|i| if i == D - 1 { out } else { dims[i] });
+    y.reshape(shape)
+}
+
+/// GELU, tanh approximation (`0.5·x·(1 + tanh(√(2/π)·(x + 0.044715·x³)))`, HF
+/// `gelu_pytorch_tanh`), written as `x·σ(2√(2/π)·x·(1 + 0.044715·x²))` — the same function,
+/// since `(1 + tanh u)/2 = σ(2u)` — so that it costs one fused sigmoid node instead of libm
+/// `powf` and `tanh` per element plus eight graph nodes (burn's `gelu_approximate`).
+pub fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    const C: f64 = 2.0 * core::f64::consts::FRAC_2_SQRT_PI * core::f64::consts::FRAC_1_SQRT_2;
+    let inner = x.clone().square().mul_scalar(C * 0.044715).add_scalar(C);
+    let s = sigmoid(x.clone() * inner);
+    x * s
+}
 
 /// Gemma RMSNorm: `x · rsqrt(mean(x²) + eps) · (1 + scale)`, `scale` zero-initialised.
 #[derive(Module, Debug)]
@@ -55,7 +85,7 @@ impl Mlp {
     pub fn forward<const D: usize>(&self, mut x: Tensor<D>) -> Tensor<D> {
         let n = self.layers.len();
         for (i, l) in self.layers.iter().enumerate() {
-            x = l.forward(x);
+            x = linear(l, x);
             if i + 1 < n {
                 x = leaky_relu(x, self.slope);
             }

@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::backbone::{Backbone, MASKED, block_bias};
 use crate::config::{Embodiment, PolicyConfig, Variant};
 use crate::error::{PolicyError, Result};
-use crate::layers::{Mlp, posemb_sincos};
+use crate::layers::{Mlp, linear, posemb_sincos};
 use crate::siglip::SiglipVision;
 
 /// One embodiment's encoders and decoder.
@@ -204,14 +204,49 @@ impl PolicyModel {
 
     /// Encodes the cameras into vision-expert tokens (ego grid, then wrist grid when present).
     pub fn encode_vision(&self, obs: &ObsTensors) -> Result<VisionPrefix> {
-        self.check_obs(obs)?;
+        let mut out = self.encode_vision_many(&[obs])?;
+        out.pop().ok_or_else(|| PolicyError::Shape("no observation".into()))
+    }
+
+    /// [`PolicyModel::encode_vision`] of several observation batches (e.g. a cotraining step's
+    /// robot and human minibatches) with one pass of the SigLIP tower over all their ego images
+    /// and one over all their wrist images: the tower is per-sample, so this is the same
+    /// function with half the graph nodes.
+    pub fn encode_vision_many(&self, obs: &[&ObsTensors]) -> Result<Vec<VisionPrefix>> {
+        for o in obs {
+            self.check_obs(o)?;
+        }
+        let egos: Vec<Tensor<4>> = obs.iter().map(|o| o.ego.clone()).collect();
+        let wrists: Vec<Tensor<4>> = obs.iter().filter_map(|o| o.wrist.clone()).collect();
+        let n_wrist = wrists.len();
+        let ego = self.vision_tower.forward(cat_batch(egos)?);
+        let wrist = if n_wrist == 0 { None } else { Some(self.vision_tower.forward(cat_batch(wrists)?)) };
+        let (mut e_at, mut w_at) = (0, 0);
+        let mut out = Vec::with_capacity(obs.len());
+        for o in obs {
+            let b = o.ego.dims()[0];
+            let e = if obs.len() == 1 { ego.clone() } else { ego.clone().narrow(0, e_at, b) };
+            e_at += b;
+            let w = match (&o.wrist, &wrist) {
+                (Some(_), Some(wt)) => {
+                    let w = if n_wrist == 1 { wt.clone() } else { wt.clone().narrow(0, w_at, b) };
+                    w_at += b;
+                    Some(w)
+                }
+                _ => None,
+            };
+            out.push(self.prefix_from_tokens(o, e, w));
+        }
+        Ok(out)
+    }
+
+    /// Projects (and, for the CLS variant, pools) one batch's tower outputs.
+    fn prefix_from_tokens(&self, obs: &ObsTensors, ego: Tensor<3>, wrist: Option<Tensor<3>>) -> VisionPrefix {
         let b = obs.ego.dims()[0];
-        let ego = self.vision_tower.forward(obs.ego.clone());
         let te = ego.dims()[1];
         let mut valid = Vec::new();
-        let tokens = match &obs.wrist {
-            Some(w) => {
-                let wt = self.vision_tower.forward(w.clone());
+        let tokens = match wrist {
+            Some(wt) => {
                 let tw = wt.dims()[1];
                 for s in 0..b {
                     valid.extend(std::iter::repeat_n(true, te));
@@ -225,20 +260,20 @@ impl PolicyModel {
                 ego
             }
         };
-        let tokens = self.projector.forward(tokens);
+        let tokens = linear(&self.projector, tokens);
         match &self.cls_pool {
             Some(pool) => {
                 let [_, tv, wv] = tokens.dims();
-                let keys = pool.key.forward(tokens.clone());
+                let keys = linear(&pool.key, tokens.clone());
                 let probe = pool.probe.val().reshape([1, wv, 1]);
                 let scores = keys.matmul(probe).reshape([b, tv]).mul_scalar((wv as f64).powf(-0.5));
                 let mask: Vec<f32> = valid.iter().map(|&v| if v { 0.0 } else { MASKED }).collect();
                 let mask = Tensor::<1>::from_floats(mask.as_slice(), &tokens.device()).reshape([b, tv]);
                 let w = softmax(scores + mask, 1).reshape([b, 1, tv]);
-                let pooled = w.matmul(pool.value.forward(tokens));
-                Ok(VisionPrefix { tokens: pooled, valid: vec![true; b] })
+                let pooled = w.matmul(linear(&pool.value, tokens));
+                VisionPrefix { tokens: pooled, valid: vec![true; b] }
             }
-            None => Ok(VisionPrefix { tokens, valid }),
+            None => VisionPrefix { tokens, valid },
         }
     }
 
@@ -252,39 +287,108 @@ impl PolicyModel {
         t: &[f32],
         embodiment: Embodiment,
     ) -> Result<(Tensor<3>, Tensor<3>)> {
-        let [b, hz, d] = x_t.dims();
-        let want = self.config.dims(embodiment).action_dim;
-        if d != want || t.len() != b || prefix.tokens.dims()[0] != b {
-            return Err(PolicyError::Shape(format!(
-                "x_t is [{b}, {hz}, {d}] with {} times and a prefix of batch {}, expected action dim {want}",
-                t.len(),
-                prefix.tokens.dims()[0]
-            )));
+        let mut out = self.velocity_many(vec![FlowQuery { prefix, proprio, x_t, t, embodiment }])?;
+        out.pop().ok_or_else(|| PolicyError::Shape("no query".into()))
+    }
+
+    /// [`PolicyModel::velocity`] of several batches (each with its own embodiment's heads) with
+    /// one pass of the shared time MLP and backbone over all of them. Shorter vision prefixes
+    /// (a human batch has no wrist tokens) are padded with zero tokens that are masked out as
+    /// keys and skipped by the RoPE positions, so every batch gets exactly the attention it
+    /// would get alone: masked logits are −1e9 and their softmax weights are exactly 0.
+    pub fn velocity_many(&self, queries: Vec<FlowQuery<'_>>) -> Result<Vec<(Tensor<3>, Tensor<3>)>> {
+        let c = &self.config;
+        let hz = queries.first().map_or(c.horizon, |q| q.x_t.dims()[1]);
+        for q in &queries {
+            let [b, h, d] = q.x_t.dims();
+            let want = c.dims(q.embodiment).action_dim;
+            if d != want || h != hz || q.t.len() != b || q.prefix.tokens.dims()[0] != b {
+                return Err(PolicyError::Shape(format!(
+                    "x_t is [{b}, {h}, {d}] with {} times and a prefix of batch {}, expected action dim {want} \
+                     and horizon {hz}",
+                    q.t.len(),
+                    q.prefix.tokens.dims()[0]
+                )));
+            }
         }
-        let dev = x_t.device();
-        let (ad, pd) = self.head_dims(embodiment);
+        let Some(first) = queries.first() else { return Ok(Vec::new()) };
+        let dev = first.x_t.device();
+        let wa = c.backbone.action.width;
+        let tv = queries.iter().map(|q| q.prefix.tokens.dims()[1]).max().unwrap_or(0);
         let pad = |x: Tensor<3>, to: usize| {
             let [b, n, d] = x.dims();
             if d == to { x } else { Tensor::cat(vec![x, Tensor::zeros([b, n, to - d], &dev)], 2) }
         };
-        let heads = self.heads_for(embodiment);
-        let wa = self.config.backbone.action.width;
-        let a_tok = heads.action_encoder.forward(pad(x_t, ad));
-        let f = &self.config.flow;
-        let temb = posemb_sincos(t, wa, f.min_period, f.max_period, &dev).reshape([b, 1, wa]).repeat_dim(1, hz);
-        let a_tok = self.time_out.forward(silu(self.time_in.forward(Tensor::cat(vec![a_tok, temb], 2))));
-        let p_tok = heads.proprio_encoder.forward(pad(proprio.unsqueeze_dim::<3>(1), pd));
-        let tv = prefix.tokens.dims()[1];
-        let t_all = tv + 1 + hz;
-        let mut key_valid = Vec::with_capacity(b * t_all);
-        for s in 0..b {
-            key_valid.extend_from_slice(prefix.valid.get(s * tv..(s + 1) * tv).unwrap_or(&[]));
-            key_valid.extend(std::iter::repeat_n(true, 1 + hz));
+        let (mut prefixes, mut p_toks, mut a_toks) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut times, mut key_valid, mut positions) = (Vec::new(), Vec::new(), Vec::new());
+        let mut padded = false;
+        for q in &queries {
+            let [b, _, _] = q.x_t.dims();
+            let (ad, pd) = self.head_dims(q.embodiment);
+            let heads = self.heads_for(q.embodiment);
+            a_toks.push(heads.action_encoder.forward(pad(q.x_t.clone(), ad)));
+            p_toks.push(heads.proprio_encoder.forward(pad(q.proprio.clone().unsqueeze_dim::<3>(1), pd)));
+            times.extend_from_slice(q.t);
+            let [_, ti, wv] = q.prefix.tokens.dims();
+            padded |= ti < tv;
+            prefixes.push(if ti < tv {
+                Tensor::cat(vec![q.prefix.tokens.clone(), Tensor::zeros([b, tv - ti, wv], &dev)], 1)
+            } else {
+                q.prefix.tokens.clone()
+            });
+            for s in 0..b {
+                key_valid.extend_from_slice(q.prefix.valid.get(s * ti..(s + 1) * ti).unwrap_or(&[]));
+                key_valid.extend(std::iter::repeat_n(false, tv - ti));
+                key_valid.extend(std::iter::repeat_n(true, 1 + hz));
+                positions.extend(0..ti);
+                positions.extend(std::iter::repeat_n(ti, tv - ti));
+                positions.extend(ti..ti + 1 + hz);
+            }
         }
-        let bias = block_bias(b, tv, 1, hz, &key_valid, &dev);
-        let [_, _, latent] = self.backbone.forward([prefix.tokens.clone(), p_tok, a_tok], bias);
-        let v = heads.action_decoder.forward(latent.clone());
-        let v = if ad == d { v } else { v.narrow(2, 0, d) };
-        Ok((v, latent))
+        let sizes: Vec<usize> = queries.iter().map(|q| q.x_t.dims()[0]).collect();
+        let b_all: usize = sizes.iter().sum();
+        let f = &c.flow;
+        let temb =
+            posemb_sincos(&times, wa, f.min_period, f.max_period, &dev).reshape([b_all, 1, wa]).repeat_dim(1, hz);
+        let a_tok = Tensor::cat(vec![cat_batch(a_toks)?, temb], 2);
+        let a_tok = linear(&self.time_out, silu(linear(&self.time_in, a_tok)));
+        let bias = block_bias(b_all, tv, 1, hz, &key_valid, &dev);
+        let xs = [cat_batch(prefixes)?, cat_batch(p_toks)?, a_tok];
+        let [_, _, latent] = self.backbone.forward_at(xs, bias, padded.then_some(positions.as_slice()));
+        let mut out = Vec::with_capacity(queries.len());
+        let mut at = 0;
+        for (q, &b) in queries.iter().zip(&sizes) {
+            let lat = if queries.len() == 1 { latent.clone() } else { latent.clone().narrow(0, at, b) };
+            at += b;
+            let (ad, _) = self.head_dims(q.embodiment);
+            let d = q.x_t.dims()[2];
+            let v = self.heads_for(q.embodiment).action_decoder.forward(lat.clone());
+            out.push((if ad == d { v } else { v.narrow(2, 0, d) }, lat));
+        }
+        Ok(out)
+    }
+}
+
+/// One batch of a [`PolicyModel::velocity_many`] call.
+#[derive(Clone, Debug)]
+pub struct FlowQuery<'a> {
+    /// Its vision prefix.
+    pub prefix: &'a VisionPrefix,
+    /// Normalised proprioception `[B, D_p]`.
+    pub proprio: Tensor<2>,
+    /// Noisy actions `[B, H, D_e]`.
+    pub x_t: Tensor<3>,
+    /// Flow time per sample.
+    pub t: &'a [f32],
+    /// Whose heads to use.
+    pub embodiment: Embodiment,
+}
+
+/// Concatenates along the batch axis (no node for a single tensor).
+fn cat_batch<const D: usize>(mut v: Vec<Tensor<D>>) -> Result<Tensor<D>> {
+    match v.len() {
+        0 => Err(PolicyError::Shape("empty batch list".into())),
+        1 => v.pop().ok_or_else(|| PolicyError::Shape("empty batch list".into())),
+        _ => Ok(Tensor::cat(v, 0)),
     }
 }

@@ -7,11 +7,12 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Embedding, EmbeddingConfig, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{gelu_approximate, softmax};
+use burn::tensor::activation::softmax;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 use crate::config::SiglipConfig;
+use crate::layers::{gelu_tanh, linear};
 
 /// Patch + position embeddings.
 #[derive(Module, Debug)]
@@ -150,7 +151,7 @@ impl SiglipLayer {
     fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let h = self.self_attn.forward(self.layer_norm1.forward(x.clone()));
         let x = x + h;
-        let h = self.mlp.fc2.forward(gelu_approximate(self.mlp.fc1.forward(self.layer_norm2.forward(x.clone()))));
+        let h = linear(&self.mlp.fc2, gelu_tanh(linear(&self.mlp.fc1, self.layer_norm2.forward(x.clone()))));
         x + h
     }
 }
@@ -161,11 +162,11 @@ impl SiglipAttention {
         let h = self.heads.max(1);
         let hd = d / h;
         let split = |y: Tensor<3>| y.reshape([b, t, h, hd]).swap_dims(1, 2);
-        let q = split(self.q_proj.forward(x.clone())).mul_scalar((hd as f64).powf(-0.5));
-        let k = split(self.k_proj.forward(x.clone()));
-        let v = split(self.v_proj.forward(x));
+        let q = split(linear(&self.q_proj, x.clone())).mul_scalar((hd as f64).powf(-0.5));
+        let k = split(linear(&self.k_proj, x.clone()));
+        let v = split(linear(&self.v_proj, x));
         let att = softmax(q.matmul(k.swap_dims(2, 3)), 3);
         let y = att.matmul(v).swap_dims(1, 2).reshape([b, t, d]);
-        self.out_proj.forward(y)
+        linear(&self.out_proj, y)
     }
 }

@@ -25,7 +25,7 @@ use crate::config::{Embodiment, PolicyConfig, Variant};
 use crate::egobridge;
 use crate::error::{PolicyError, Result};
 use crate::flow;
-use crate::model::PolicyModel;
+use crate::model::{FlowQuery, PolicyModel};
 
 /// Optimisation settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -180,6 +180,34 @@ fn scalar(x: &Tensor<1>) -> Result<f64> {
     if v.is_finite() { Ok(f64::from(v)) } else { Err(PolicyError::Numerical(format!("non-finite loss {v}"))) }
 }
 
+/// One batch's flow-matching inputs: noisy actions, target, padding and times.
+struct FlowInputs {
+    obs: crate::model::ObsTensors,
+    x_t: Tensor<3>,
+    target: Tensor<3>,
+    pad: Tensor<2>,
+    t: Vec<f32>,
+}
+
+/// Draws `batch`'s flow times, then its noise, from `rng`.
+fn flow_inputs(
+    model: &PolicyModel,
+    batch: &TrainBatch,
+    stats: &PolicyStats,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<FlowInputs> {
+    let c = &model.config;
+    let obs = batch.obs.to_tensors(c, stats, device)?;
+    let (actions, pad) = batch.action_tensors(c, stats, device)?;
+    let [b, h, d] = actions.dims();
+    let t = flow::sample_times(rng, b, &c.flow)?;
+    let noise = Tensor::<1>::from_floats(flow::gaussian(rng, b * h * d).as_slice(), device).reshape([b, h, d]);
+    let x_t = flow::interpolate(noise.clone(), actions.clone(), &t);
+    let target = flow::velocity_target(noise, actions);
+    Ok(FlowInputs { obs, x_t, target, pad, t })
+}
+
 /// Flow loss of one batch with the given RNG; returns `(loss, latents [B, H·W_a])`.
 pub fn flow_loss(
     model: &PolicyModel,
@@ -188,18 +216,42 @@ pub fn flow_loss(
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Result<(Tensor<1>, Tensor<2>)> {
-    let c = &model.config;
-    let obs = batch.obs.to_tensors(c, stats, device)?;
-    let (actions, pad) = batch.action_tensors(c, stats, device)?;
-    let [b, h, d] = actions.dims();
-    let t = flow::sample_times(rng, b, &c.flow)?;
-    let noise = Tensor::<1>::from_floats(flow::gaussian(rng, b * h * d).as_slice(), device).reshape([b, h, d]);
-    let x_t = flow::interpolate(noise.clone(), actions.clone(), &t);
-    let u = flow::velocity_target(noise, actions);
-    let prefix = model.encode_vision(&obs)?;
-    let (v, latent) = model.velocity(&prefix, obs.proprio, x_t, &t, obs.embodiment)?;
-    let [_, _, w] = latent.dims();
-    Ok((flow::masked_mse(v, u, pad), latent.reshape([b, h * w])))
+    let mut out = flow_losses(model, &[batch], stats, rng, device)?;
+    out.pop().ok_or_else(|| PolicyError::Shape("no batch".into()))
+}
+
+/// [`flow_loss`] of several batches (drawing their times and noise from `rng` in order, exactly
+/// as consecutive [`flow_loss`] calls would), run through the shared layers (vision tower,
+/// time MLP, backbone) in one pass: the same losses with half the graph nodes per step.
+pub fn flow_losses(
+    model: &PolicyModel,
+    batches: &[&TrainBatch],
+    stats: &PolicyStats,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<Vec<(Tensor<1>, Tensor<2>)>> {
+    let inputs = batches.iter().map(|b| flow_inputs(model, b, stats, rng, device)).collect::<Result<Vec<_>>>()?;
+    let prefixes = model.encode_vision_many(&inputs.iter().map(|i| &i.obs).collect::<Vec<_>>())?;
+    let queries = inputs
+        .iter()
+        .zip(&prefixes)
+        .map(|(i, prefix)| FlowQuery {
+            prefix,
+            proprio: i.obs.proprio.clone(),
+            x_t: i.x_t.clone(),
+            t: &i.t,
+            embodiment: i.obs.embodiment,
+        })
+        .collect();
+    let outs = model.velocity_many(queries)?;
+    Ok(inputs
+        .into_iter()
+        .zip(outs)
+        .map(|(i, (v, latent))| {
+            let [b, h, w] = latent.dims();
+            (flow::masked_mse(v, i.target, i.pad), latent.reshape([b, h * w]))
+        })
+        .collect())
 }
 
 impl Trainer {
@@ -222,12 +274,13 @@ impl Trainer {
         let bs = self.train.batch_size;
         let robot = source.sample(Embodiment::Robot, bs, &mut rng)?;
         let human = if self.train.cotrain { Some(source.sample(Embodiment::Human, bs, &mut rng)?) } else { None };
-        let (loss_r, lat_r) = flow_loss(&self.model, &robot, &self.stats, &mut rng, &self.device)?;
+        let batches: Vec<&TrainBatch> = std::iter::once(&robot).chain(&human).collect();
+        let mut losses = flow_losses(&self.model, &batches, &self.stats, &mut rng, &self.device)?.into_iter();
+        let (loss_r, lat_r) = losses.next().ok_or_else(|| PolicyError::Shape("no robot loss".into()))?;
         let mut total = loss_r.clone();
         let mut log_h = None;
         let mut log_ot = None;
-        if let Some(hb) = &human {
-            let (loss_h, lat_h) = flow_loss(&self.model, hb, &self.stats, &mut rng, &self.device)?;
+        if let (Some(hb), Some((loss_h, lat_h))) = (&human, losses.next()) {
             log_h = Some(scalar(&loss_h)?);
             total = total + loss_h.mul_scalar(self.train.human_weight);
             if let Variant::EgoBridge(eb) = &self.config.variant {
