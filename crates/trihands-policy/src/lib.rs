@@ -9,8 +9,10 @@
 //!   wrist camera is fed at `wrist_image_size` (paper 112 → 8×8 tokens) with bicubically
 //!   interpolated position embeddings. A projector (Linear with bias) maps to the vision expert.
 //! * **Backbone** ([`backbone::Backbone`]): `depth` layers of one joint attention over
-//!   `[vision; proprio; actions]` tokens with per-modality experts (own RMSNorms, Q/KV/O and
+//!   `[vision; proprio; actions]` tokens with per-modality experts (own RMSNorms, fused QKV, O and
 //!   GeGLU FFN of their own widths), MQA (paper 8 query heads × 256, 1 KV head), split-half RoPE.
+//!   A cotraining step runs the robot and human minibatches through the shared layers in one
+//!   pass ([`model::PolicyModel::velocity_many`]); the losses equal separate passes exactly.
 //! * **Mask** (pi0 family, chosen here): three blocks — vision tokens attend bidirectionally to
 //!   each other only; the proprio token attends to vision and itself; action tokens attend to
 //!   everything (bidirectionally within the chunk). Missing wrist cameras (human data) are
