@@ -1,7 +1,8 @@
 //! `cargo xtask <task>`: project automation.
 //!
-//! * `ci` — what `.ci/run` runs: format check, layer check, clippy with `-D warnings`, every test, and a build
-//!   of the opt-in features that CI can compile but not run (SocketCAN).
+//! * `ci` — what `.ci/run` runs: format check, layer check, clippy with `-D warnings`, every test, a build of
+//!   the opt-in features that CI can compile but not run (SocketCAN), and the `video` feature of
+//!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested.
 //! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
 //!   measurements (`fixtures/*/bench_reference.py`) where Python and their packages are available.
 //! * `fixtures --check` — regenerates the golden fixtures in a scratch copy where Python has the reference
@@ -59,6 +60,14 @@ fn ci(root: &Path) -> Result<()> {
     run_step(root, "cargo", &["test", "--workspace"])?;
     if deps::package_has_feature(root, "trihands-robot", "socketcan")? {
         run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "socketcan"])?;
+    }
+    // The optional video decoder builds against the system FFmpeg; the script installs it (idempotent, no apt
+    // run when everything is present), then the feature is linted and its tests run against the PyAV golden.
+    if deps::package_has_feature(root, "trihands-dataset", "video")? {
+        run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
+        let video = ["-p", "trihands-dataset", "--features", "video"];
+        run_step(root, "cargo", &[&["clippy"][..], &video, &["--all-targets", "--", "-D", "warnings"]].concat())?;
+        run_step(root, "cargo", &[&["test"][..], &video].concat())?;
     }
     eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
     Ok(())

@@ -157,14 +157,13 @@ impl EmbodimentData {
             normalizer,
             dropped: 0,
         };
-        for i in 0..set.len() {
+        // Drop mode (the dataset's rule): samples with an unpadded step outside [q01, q99] are left out.
+        let filter = set.sample_filter_with(&data.normalizer)?;
+        data.dropped = filter.dropped.len();
+        for &i in &filter.kept {
             let (chunk, pad) = set.chunk(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no chunk")))?;
             let steps: Vec<Vec<f64>> =
                 chunk.chunks_exact(space_dim).map(|s| s.iter().map(|&v| f64::from(v)).collect()).collect();
-            if !steps.iter().zip(pad).all(|(s, &p)| p || data.normalizer.keeps(s)) {
-                data.dropped += 1;
-                continue;
-            }
             let state = set
                 .dataset
                 .row_f64(keys::STATE, i)
