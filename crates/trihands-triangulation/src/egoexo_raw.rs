@@ -149,12 +149,13 @@ pub fn is_raw_take(dir: &Path) -> bool {
     dir.join(RAW_TAKE_FILE).is_file()
 }
 
-/// The Aria RGB calibration over time: one entry per online-calibration line (its device time, µs), or the
-/// single factory one. Never empty.
+/// The Aria RGB calibration over time, already fitted to the keypoints' frame size and orientation (once per
+/// entry, not per frame): one entry per online-calibration line (its device time, µs), or the single factory
+/// one. Never empty.
 struct AriaRgb(Vec<(i64, AriaCameraCalibration)>);
 
 impl AriaRgb {
-    fn read(path: &Path) -> Result<Self> {
+    fn read(path: &Path, size: ImageSize, orientation: EgoOrientation) -> Result<Self> {
         let missing = || TriangulationError::MissingCalibration { path: path.to_owned(), camera: RGB_LABEL.into() };
         let mut entries = if path.extension().is_some_and(|e| e == "jsonl") {
             let lines: Vec<AriaOnlineCalibration> = read_online_calibrations(path)?;
@@ -173,7 +174,11 @@ impl AriaRgb {
             return Err(missing());
         }
         entries.sort_by_key(|(t, _)| *t);
-        Ok(Self(entries))
+        let oriented = entries
+            .into_iter()
+            .map(|(t, cal)| ego_calibration(&cal, size, orientation).map(|c| (t, c)))
+            .collect::<Result<_>>()?;
+        Ok(Self(oriented))
     }
 
     /// The calibration in force at device time `t_us` (the nearest entry).
@@ -293,7 +298,6 @@ pub fn read_raw_take(dir: &Path) -> Result<Take> {
             "an exo camera has the ego camera's name",
         ));
     }
-    let aria = AriaRgb::read(&at(&spec.aria_calibration))?;
     let trajectory = ClosedLoopTrajectory::read(&at(&spec.trajectory))?;
     let column = spec.timesync_column.clone().unwrap_or_else(|| format!("{}_214-1_capture_timestamp_ns", spec.ego));
     let times_ns = read_timesync(&at(&spec.timesync), &column, spec.timesync_start_idx)?;
@@ -302,10 +306,11 @@ pub fn read_raw_take(dir: &Path) -> Result<Take> {
         Some(&[w, h]) => ImageSize::new(w, h),
         None => ImageSize::new(1408, 1408),
     };
+    let aria = AriaRgb::read(&at(&spec.aria_calibration), ego_size, spec.ego_orientation)?;
     // The RGB intrinsics are the factory ones in every online line, so the model of the first frame's line is
     // the take's; its device_from_camera is looked up per frame.
-    let first_time_us = times_ns.iter().flatten().next().map_or(0, |t| t / 1000);
-    let ego_model = ego_calibration(aria.at(first_time_us), ego_size, spec.ego_orientation)?.camera;
+    let first_time_us = times_ns.iter().flatten().next().map_or(0, |t| t.div_euclid(1000));
+    let ego_model = aria.at(first_time_us).camera.clone();
 
     let mut cameras = vec![TakeCamera { name: spec.ego.clone(), camera: ego_model, world_from_camera: None }];
     for e in &exo {
@@ -342,8 +347,7 @@ pub fn read_raw_take(dir: &Path) -> Result<Take> {
         if let Some(t) = time_us
             && let Some(sample) = trajectory.nearest_within(t, spec.max_pose_gap_us)
         {
-            let cal = ego_calibration(aria.at(t), ego_size, spec.ego_orientation)?;
-            poses[0] = Some(cal.world_from_camera(&sample.world_from_device));
+            poses[0] = Some(aria.at(t).world_from_camera(&sample.world_from_device));
         }
         for (k, e) in exo.iter().enumerate() {
             if cameras[k + 1].world_from_camera.is_none() {
