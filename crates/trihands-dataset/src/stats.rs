@@ -587,10 +587,15 @@ impl Normalizer {
     /// Whether a raw (unnormalised) vector lies inside `[q01, q99]` on every position dimension. In
     /// [`OutlierMode::Drop`] samples for which this is false are dropped; in `Clip` it is always true.
     pub fn keeps(&self, x: &[f64]) -> bool {
+        self.keeps_values(|d| x.get(d).copied())
+    }
+
+    /// The drop rule over a vector given by element (`None` past its end).
+    fn keeps_values(&self, value: impl Fn(usize) -> Option<f64>) -> bool {
         self.mode == OutlierMode::Clip
             || (0..self.kinds.len()).filter(|&d| self.kinds[d] == DimKind::Position).all(|d| {
-                match (x.get(d), self.lower.get(d), self.upper.get(d)) {
-                    (Some(v), Some(lo), Some(hi)) => *v >= *lo && *v <= *hi,
+                match (value(d), self.lower.get(d), self.upper.get(d)) {
+                    (Some(v), Some(lo), Some(hi)) => v >= *lo && v <= *hi,
                     _ => false,
                 }
             })
@@ -599,13 +604,7 @@ impl Normalizer {
     /// Like [`Self::keeps`] for an `f32` vector (the precision training sets store chunks at), without
     /// converting it first.
     pub fn keeps_f32(&self, x: &[f32]) -> bool {
-        self.mode == OutlierMode::Clip
-            || (0..self.kinds.len()).filter(|&d| self.kinds[d] == DimKind::Position).all(|d| {
-                match (x.get(d), self.lower.get(d), self.upper.get(d)) {
-                    (Some(v), Some(lo), Some(hi)) => f64::from(*v) >= *lo && f64::from(*v) <= *hi,
-                    _ => false,
-                }
-            })
+        self.keeps_values(|d| x.get(d).map(|&v| f64::from(v)))
     }
 
     /// Whether every non-padded step of a flat chunk (`pad.len()` steps of `D` values, as stored in a
