@@ -39,7 +39,7 @@ pub fn reexpress(world_from_c: &Pose, world_from_x: &Pose) -> Pose {
     between(world_from_c, world_from_x)
 }
 
-/// The skew-symmetric matrix [ω]ₓ with [ω]ₓ v = ω × v.
+/// The skew-symmetric matrix \[ω\]ₓ with \[ω\]ₓ v = ω × v.
 pub fn hat(omega: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -omega.z, omega.y, omega.z, 0.0, -omega.x, -omega.y, omega.x, 0.0)
 }

@@ -14,7 +14,9 @@
 //! the trihands map: it rejects invalid directions of any model instead.
 //!
 //! For speed, [`RemapTable::prepare`] turns a table into [`PreparedRemap`] once (integer offsets and
-//! weights per pixel); applying it is a gather of four taps per channel, parallel over rows.
+//! weights per pixel); applying it is a gather of four taps per channel, parallel over rows. The OpenCV-exact
+//! kernel runs eight pixels at a time with AVX2 where the CPU has it (checked at run time; the portable
+//! kernel computes the same integers elsewhere).
 
 use image::RgbImage;
 use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
@@ -22,6 +24,9 @@ use rayon::prelude::*;
 
 use crate::camera::{CameraModel, ImageSize, KannalaBrandt, Pinhole};
 use crate::error::{GeometryError, Result};
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 
 /// How to sample the source image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -147,9 +152,9 @@ impl RemapTable {
     }
 }
 
-/// Offset sentinel: no tap lies inside the source, the pixel takes the border value.
+/// Offset sentinel (bilinear and nearest): no tap lies inside the source, the pixel takes the border value.
 const OFFSET_BORDER: u32 = u32::MAX;
-/// Offset sentinel: some taps lie outside the source; the pixel is computed by the rim pass.
+/// Offset sentinel (bilinear and nearest): some taps lie outside the source; the rim pass computes the pixel.
 const OFFSET_RIM: u32 = u32::MAX - 1;
 
 /// A destination pixel near the source edge: its top-left tap and fractions.
@@ -163,38 +168,68 @@ struct RimTap {
 
 /// A remap table turned into integer taps for one source size and interpolation.
 ///
-/// Layout (6–8 bytes per destination pixel, structure of arrays): the byte offset of the top-left (or
-/// nearest) tap for pixels whose taps all lie inside the source, or a sentinel; the packed fractions; and a
-/// separate list of rim pixels, which read the border value for taps outside. The interior pass does two
-/// bounds-checked slice reads per pixel and no per-pixel branching on the interpolation.
+/// Layout (8 bytes per destination pixel, structure of arrays) plus a separate list of rim pixels, which read
+/// the border value for taps outside the source:
+/// * OpenCvLinear: the byte offset of the top-left tap and the weight bytes `[32−aₓ, aₓ, 32−a_y, a_y]`.
+///   Pixels that are not interior get offset 0 and zero weights — the kernel computes 0 (the border value)
+///   without a branch and the rim pass then overwrites rim pixels. Interior means all four taps inside and
+///   8 readable bytes at both tap rows (the vector kernel loads 8 bytes per row).
+/// * Bilinear / Nearest: the byte offset of the top-left (or nearest) tap or a sentinel, and the packed
+///   fractions `(a_y << 16) | aₓ` in 1/65536 px.
 #[derive(Clone, Debug)]
 pub struct PreparedRemap {
     size: ImageSize,
     source_size: ImageSize,
     interpolation: Interpolation,
     offsets: Vec<u32>,
-    /// OpenCvLinear: `(a_y << 5) | a_x` in 1/32 px; Bilinear: `(a_y << 16) | a_x` in 1/65536 px.
     fractions: Vec<u32>,
     rim: Vec<RimTap>,
 }
 
 /// OpenCV's INTER_LINEAR weights for fractions (aₓ, a_y) in 1/32 px, scaled to sum to 2¹⁰. OpenCV scales
 /// them to 2¹⁵ and rounds with (Σ + 2¹⁴) >> 15; since 32·Σ' + 2¹⁴ = 32·(Σ' + 2⁹), (Σ' + 2⁹) >> 10 is the
-/// same integer.
+/// same integer. The weights factor as (32−a_y)·[(32−aₓ)·I₀₀ + aₓ·I₀₁] + a_y·[(32−aₓ)·I₁₀ + aₓ·I₁₁], which is
+/// how the kernels evaluate them (the bracketed terms fit 16 bits).
 fn opencv_weight(fraction: u32) -> [u32; 4] {
     let (ax, ay) = (fraction & 31, (fraction >> 5) & 31);
     [(32 - ax) * (32 - ay), ax * (32 - ay), (32 - ax) * ay, ax * ay]
 }
 
-fn opencv_weight_table() -> Vec<[u32; 4]> {
-    (0..1024).map(opencv_weight).collect()
+/// The weight bytes `[32−aₓ, aₓ, 32−a_y, a_y]` of an OpenCV fraction `(a_y << 5) | aₓ`, little-endian packed.
+fn opencv_weight_bytes(fraction: u32) -> u32 {
+    let (ax, ay) = (fraction & 31, (fraction >> 5) & 31);
+    (32 - ax) | (ax << 8) | ((32 - ay) << 16) | (ay << 24)
+}
+
+/// One OpenCV-exact pixel from packed weight bytes (the portable kernel; the vector kernel computes the same).
+#[inline]
+fn opencv_pixel(top: &[u8], bottom: &[u8], weights: u32, out: &mut [u8]) {
+    let [wx0, wx1, wy0, wy1] = weights.to_le_bytes().map(u32::from);
+    for c in 0..3 {
+        let upper = wx0 * u32::from(top[c]) + wx1 * u32::from(top[c + 3]);
+        let lower = wx0 * u32::from(bottom[c]) + wx1 * u32::from(bottom[c + 3]);
+        out[c] = ((wy0 * upper + wy1 * lower + 512) >> 10) as u8;
+    }
+}
+
+/// The portable OpenCV-exact kernel for one destination row.
+fn opencv_row_portable(src: &[u8], stride: usize, offsets: &[u32], weights: &[u32], row: &mut [u8]) {
+    for ((out, &o), &w) in row.chunks_exact_mut(3).zip(offsets).zip(weights) {
+        let o = o as usize;
+        match src.get(o..o + 6).zip(src.get(o + stride..o + stride + 6)) {
+            Some((top, bottom)) => opencv_pixel(top, bottom, w, out),
+            None => out.fill(0),
+        }
+    }
 }
 
 impl PreparedRemap {
     fn new(table: &RemapTable, source_size: ImageSize, interpolation: Interpolation) -> Self {
         let (sw, sh) = (i64::from(source_size.width), i64::from(source_size.height));
+        let source_len = sw * sh * 3;
+        let opencv = interpolation == Interpolation::OpenCvLinear;
         let n = table.map_x.len();
-        let mut offsets = vec![OFFSET_BORDER; n];
+        let mut offsets = vec![if opencv { 0 } else { OFFSET_BORDER }; n];
         let mut fractions = vec![0u32; n];
         let mut rim = Vec::new();
         for (index, (&x, &y)) in table.map_x.iter().zip(&table.map_y).enumerate() {
@@ -203,15 +238,21 @@ impl PreparedRemap {
             if x0 < -taps_right_down || y0 < -taps_right_down || x0 >= sw || y0 >= sh {
                 continue;
             }
-            let interior = x0 >= 0 && y0 >= 0 && x0 + taps_right_down < sw && y0 + taps_right_down < sh;
-            let offset = u32::try_from((y0 * sw + x0) * 3).ok().filter(|o| *o < OFFSET_RIM);
-            match (interior, offset) {
+            let offset = (y0 * sw + x0) * 3;
+            let interior = x0 >= 0
+                && y0 >= 0
+                && x0 + taps_right_down < sw
+                && y0 + taps_right_down < sh
+                && (!opencv || offset + 3 * sw + 8 <= source_len);
+            match (interior, u32::try_from(offset).ok().filter(|o| *o < OFFSET_RIM)) {
                 (true, Some(offset)) => {
                     offsets[index] = offset;
-                    fractions[index] = fraction;
+                    fractions[index] = if opencv { opencv_weight_bytes(fraction) } else { fraction };
                 }
                 _ => {
-                    offsets[index] = OFFSET_RIM;
+                    if !opencv {
+                        offsets[index] = OFFSET_RIM;
+                    }
                     rim.push(RimTap { index, x0, y0, fraction });
                 }
             }
@@ -233,6 +274,17 @@ impl PreparedRemap {
 
     /// Applies the remap into an existing destination buffer (avoids an allocation per frame).
     pub fn apply_into(&self, source: &RgbImage, destination: &mut RgbImage) -> Result<()> {
+        self.apply_with(source, destination, true)
+    }
+
+    /// [`apply_into`](Self::apply_into) with the portable kernels only (no run-time CPU dispatch): the
+    /// reference the vector kernel is tested and benchmarked against.
+    #[doc(hidden)]
+    pub fn apply_into_portable(&self, source: &RgbImage, destination: &mut RgbImage) -> Result<()> {
+        self.apply_with(source, destination, false)
+    }
+
+    fn apply_with(&self, source: &RgbImage, destination: &mut RgbImage, allow_vector: bool) -> Result<()> {
         if source.width() != self.source_size.width || source.height() != self.source_size.height {
             return Err(GeometryError::ImageSize(format!(
                 "remap prepared for a {}×{} source, got {}×{}",
@@ -259,24 +311,14 @@ impl PreparedRemap {
             dst.par_chunks_mut(width * 3).zip(self.offsets.par_chunks(width)).zip(self.fractions.par_chunks(width));
         match self.interpolation {
             Interpolation::OpenCvLinear => {
-                let lut = opencv_weight_table();
-                rows.for_each(|((row, offsets), fractions)| {
-                    for ((out, &o), &f) in row.chunks_exact_mut(3).zip(offsets).zip(fractions) {
-                        let o = o as usize; // the sentinels lie past the end: both reads fail
-                        let Some((top, bottom)) = src.get(o..o + 6).zip(src.get(o + stride..o + stride + 6)) else {
-                            out.fill(0);
-                            continue;
-                        };
-                        let w = lut[(f & 1023) as usize];
-                        for c in 0..3 {
-                            let acc = w[0] * u32::from(top[c])
-                                + w[1] * u32::from(top[c + 3])
-                                + w[2] * u32::from(bottom[c])
-                                + w[3] * u32::from(bottom[c + 3]);
-                            out[c] = ((acc + 512) >> 10) as u8;
-                        }
-                    }
-                });
+                #[cfg(target_arch = "x86_64")]
+                if allow_vector && let Some(kernel) = avx2::OpenCvRowKernel::new(src, stride) {
+                    rows.for_each(|((row, offsets), weights)| kernel.row(offsets, weights, row));
+                    self.apply_rim(src, dst);
+                    return Ok(());
+                }
+                let _ = allow_vector;
+                rows.for_each(|((row, offsets), weights)| opencv_row_portable(src, stride, offsets, weights, row));
             }
             Interpolation::Bilinear => rows.for_each(|((row, offsets), fractions)| {
                 for ((out, &o), &f) in row.chunks_exact_mut(3).zip(offsets).zip(fractions) {
@@ -498,6 +540,65 @@ mod tests {
         assert!(RemapTable::from_maps(size, vec![0.0], vec![0.0]).is_err());
         let prepared = table.prepare(ImageSize::new(5, 5), Interpolation::Nearest);
         assert!(prepared.apply(&src).is_err());
+    }
+
+    /// cv2.remap INTER_LINEAR for one pixel, straight from its definition (weights scaled to 2¹⁵).
+    fn opencv_reference(src: &RgbImage, x: f32, y: f32) -> [u8; 3] {
+        let (ix, iy) = ((x * 32.0).round_ties_even() as i64, (y * 32.0).round_ties_even() as i64);
+        let (x0, y0, ax, ay) = (ix >> 5, iy >> 5, (ix & 31) as f64 / 32.0, (iy & 31) as f64 / 32.0);
+        let tap = |x: i64, y: i64, c: usize| -> i64 {
+            if x < 0 || y < 0 || x >= i64::from(src.width()) || y >= i64::from(src.height()) {
+                0
+            } else {
+                i64::from(src.get_pixel(x as u32, y as u32)[c])
+            }
+        };
+        let w = |v: f64| (v * 32768.0).round() as i64;
+        std::array::from_fn(|c| {
+            let acc = w((1.0 - ax) * (1.0 - ay)) * tap(x0, y0, c)
+                + w(ax * (1.0 - ay)) * tap(x0 + 1, y0, c)
+                + w((1.0 - ax) * ay) * tap(x0, y0 + 1, c)
+                + w(ax * ay) * tap(x0 + 1, y0 + 1, c);
+            ((acc + (1 << 14)) >> 15) as u8
+        })
+    }
+
+    #[test]
+    fn vector_and_portable_kernels_match_the_definition_everywhere() {
+        // Random maps over and beyond a small noisy source (rim, border, invalid entries, the bottom-right
+        // corner where 8-byte reads would overrun), destination widths that leave a tail after 8-pixel steps.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for (sw, sh, dw, dh) in [(37, 23, 29, 11), (16, 16, 64, 9), (3, 2, 13, 5), (1, 1, 9, 2), (200, 150, 101, 7)] {
+            let src = RgbImage::from_fn(sw, sh, |_, _| Rgb([next() as u8, next() as u8, next() as u8]));
+            let n = (dw * dh) as usize;
+            let coordinate = |r: u64, extent: u32| -> f32 {
+                match r % 10 {
+                    0 => f32::NAN,
+                    1 => (r >> 8) as f32 % 3.0 - 1.5,
+                    2 => extent as f32 - 1.5 + (r >> 8) as f32 % 2.0,
+                    _ => ((r >> 8) % (u64::from(extent) * 1000 + 2000)) as f32 / 1000.0 - 1.0,
+                }
+            };
+            let map_x: Vec<f32> = (0..n).map(|_| coordinate(next(), sw)).collect();
+            let map_y: Vec<f32> = (0..n).map(|_| coordinate(next(), sh)).collect();
+            let table = RemapTable::from_maps(ImageSize::new(dw, dh), map_x.clone(), map_y.clone()).unwrap();
+            let prepared = table.prepare(ImageSize::new(sw, sh), Interpolation::OpenCvLinear);
+            let fast = prepared.apply(&src).unwrap();
+            let mut portable = RgbImage::new(dw, dh);
+            prepared.apply_into_portable(&src, &mut portable).unwrap();
+            assert_eq!(fast, portable, "{sw}×{sh} → {dw}×{dh}");
+            for (i, (x, y)) in map_x.iter().zip(&map_y).enumerate() {
+                let expected = if x.is_finite() && y.is_finite() { opencv_reference(&src, *x, *y) } else { [0; 3] };
+                let got = fast.get_pixel(i as u32 % dw, i as u32 / dw).0;
+                assert_eq!(got, expected, "{sw}×{sh} pixel {i} at ({x}, {y})");
+            }
+        }
     }
 
     #[test]

@@ -82,9 +82,16 @@ fn our_remap_of_cv2_maps_is_bit_exact() {
         )
         .expect("maps");
         for (interpolation, key) in [(Interpolation::OpenCvLinear, "linear"), (Interpolation::Nearest, "nearest")] {
+            let reference = png(case[key].as_str().expect("png"));
             let ours = table.apply(&source, interpolation).expect("remap");
-            let (pixels, worst) = compare(&ours, &png(case[key].as_str().expect("png")));
+            let (pixels, worst) = compare(&ours, &reference);
             assert_eq!(pixels, 0, "{name} {key}: {pixels} pixels differ from cv2.remap (up to {worst})");
+            // The portable kernel too (the vector kernel above runs where the CPU has AVX2).
+            let prepared = table.prepare(ImageSize::new(source.width(), source.height()), interpolation);
+            let mut portable = RgbImage::new(ours.width(), ours.height());
+            prepared.apply_into_portable(&source, &mut portable).expect("remap");
+            let (pixels, worst) = compare(&portable, &reference);
+            assert_eq!(pixels, 0, "{name} {key} portable: {pixels} pixels differ from cv2.remap (up to {worst})");
         }
     }
 }

@@ -1,0 +1,118 @@
+//! The OpenCV-exact bilinear kernel with AVX2, eight destination pixels per step.
+//!
+//! Per pixel, the two tap rows are loaded as 8 bytes each into one 128-bit lane (`[r₀₀ g₀₀ b₀₀ r₀₁ g₀₁ b₀₁ · ·]`
+//! and the row below), shuffled to byte pairs `(I₀₀, I₀₁), (I₁₀, I₁₁)` per channel, multiplied by the byte
+//! weights `(32−aₓ, aₓ)` with `vpmaddubsw` (horizontal sums ≤ 32·255 fit 16 bits), then by `(32−a_y, a_y)` with
+//! `vpmaddwd` into 32 bits, rounded with `(Σ + 2⁹) >> 10` and packed back to bytes. These are the integers
+//! of the portable kernel (`opencv_pixel`), so both give OpenCV's result bit for bit.
+//!
+//! Unsafe code is confined to this module: the intrinsics need the `avx2` target feature (checked at run
+//! time before a kernel is made) and the tap loads are raw 8-byte reads, each proven in bounds by a check of
+//! the row's largest offset against the source length.
+
+#![allow(unsafe_code)]
+
+use std::arch::x86_64::*;
+
+use super::opencv_row_portable;
+
+/// The AVX2 kernel bound to one source image.
+pub(super) struct OpenCvRowKernel<'a> {
+    src: &'a [u8],
+    stride: usize,
+    /// The largest tap offset whose two 8-byte row reads stay inside `src`.
+    max_offset: usize,
+}
+
+impl<'a> OpenCvRowKernel<'a> {
+    /// `None` when the CPU lacks AVX2 or the source is too small for 8-byte reads of two rows.
+    pub(super) fn new(src: &'a [u8], stride: usize) -> Option<Self> {
+        let max_offset = src.len().checked_sub(stride + 8)?;
+        is_x86_feature_detected!("avx2").then_some(Self { src, stride, max_offset })
+    }
+
+    /// One destination row: `row` holds `offsets.len()` RGB pixels, `weights` the packed weight bytes.
+    pub(super) fn row(&self, offsets: &[u32], weights: &[u32], row: &mut [u8]) {
+        let n = offsets.len().min(weights.len()).min(row.len() / 3);
+        let (offsets, weights, row) = (&offsets[..n], &weights[..n], &mut row[..n * 3]);
+        let in_bounds = offsets.iter().fold(0u32, |m, &o| m.max(o)) as usize <= self.max_offset;
+        if !in_bounds {
+            opencv_row_portable(self.src, self.stride, offsets, weights, row);
+            return;
+        }
+        let vector = n / 8 * 8;
+        // SAFETY: AVX2 was detected in `new`; every offset is ≤ max_offset, so both 8-byte reads at
+        // `o` and `o + stride` lie inside `src`; each 8-pixel step writes exactly its 24 bytes of `row`.
+        unsafe { row_avx2(self.src.as_ptr(), self.stride, &offsets[..vector], &weights[..vector], row) };
+        opencv_row_portable(self.src, self.stride, &offsets[vector..], &weights[vector..], &mut row[vector * 3..]);
+    }
+}
+
+/// Pixels `k` (low lane) and `k + 4` (high lane) of an 8-pixel step, as four 32-bit sums `[r g b 0]` per lane.
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn pixel_pair(src: *const u8, stride: usize, lo: u32, hi: u32, weights: __m256i) -> __m256i {
+    // SAFETY (caller): `lo`, `hi` ≤ max_offset, so the reads at `o` and `o + stride` are in bounds.
+    let load = |o: u32| unsafe {
+        let top = _mm_loadl_epi64(src.add(o as usize).cast());
+        _mm_castpd_si128(_mm_loadh_pd(_mm_castsi128_pd(top), src.add(o as usize + stride).cast()))
+    };
+    let taps = _mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(lo)), load(hi));
+    // Lane bytes 0..8 are the top row, 8..16 the bottom row: pair I₀₀,I₀₁ then I₁₀,I₁₁ per channel.
+    let pairs = _mm256_shuffle_epi8(
+        taps,
+        _mm256_setr_epi8(
+            0, 3, 8, 11, 1, 4, 9, 12, 2, 5, 10, 13, -1, -1, -1, -1, 0, 3, 8, 11, 1, 4, 9, 12, 2, 5, 10, 13, -1, -1, -1,
+            -1,
+        ),
+    );
+    // Each lane of `weights` holds its pixel's [32−aₓ, aₓ, 32−a_y, a_y] in every dword.
+    let wx = _mm256_shuffle_epi8(
+        weights,
+        _mm256_setr_epi8(
+            0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, -1, -1, -1, -1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, -1, -1, -1, -1,
+        ),
+    );
+    let wy = _mm256_shuffle_epi8(
+        weights,
+        _mm256_setr_epi8(
+            2, -1, 3, -1, 2, -1, 3, -1, 2, -1, 3, -1, -1, -1, -1, -1, 2, -1, 3, -1, 2, -1, 3, -1, 2, -1, 3, -1, -1, -1,
+            -1, -1,
+        ),
+    );
+    let rows = _mm256_maddubs_epi16(pairs, wx);
+    let sums = _mm256_madd_epi16(rows, wy);
+    _mm256_srli_epi32::<10>(_mm256_add_epi32(sums, _mm256_set1_epi32(512)))
+}
+
+/// The vector part of a row: `offsets.len()` is a multiple of 8 and `row` holds at least that many pixels.
+#[target_feature(enable = "avx2")]
+unsafe fn row_avx2(src: *const u8, stride: usize, offsets: &[u32], weights: &[u32], row: &mut [u8]) {
+    let compact = _mm256_setr_epi8(
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+    );
+    let join = _mm256_setr_epi32(0, 1, 2, 4, 5, 6, 3, 7);
+    for ((offsets, weights), out) in offsets.chunks_exact(8).zip(weights.chunks_exact(8)).zip(row.chunks_exact_mut(24))
+    {
+        // SAFETY: `weights` has 8 entries (32 bytes); the pair loads are covered by the caller's bounds check.
+        let all = unsafe { _mm256_loadu_si256(weights.as_ptr().cast()) };
+        let spread =
+            |k: i32| _mm256_permutevar8x32_epi32(all, _mm256_setr_epi32(k, k, k, k, k + 4, k + 4, k + 4, k + 4));
+        let (p0, p1, p2, p3) = unsafe {
+            (
+                pixel_pair(src, stride, offsets[0], offsets[4], spread(0)),
+                pixel_pair(src, stride, offsets[1], offsets[5], spread(1)),
+                pixel_pair(src, stride, offsets[2], offsets[6], spread(2)),
+                pixel_pair(src, stride, offsets[3], offsets[7], spread(3)),
+            )
+        };
+        // Lane 0 → pixels 0..4, lane 1 → pixels 4..8, each [r g b 0]; compact to 12 bytes per lane, then join.
+        let bytes = _mm256_packus_epi16(_mm256_packus_epi32(p0, p1), _mm256_packus_epi32(p2, p3));
+        let packed = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(bytes, compact), join);
+        // SAFETY: `out` is exactly 24 bytes: 16 + 8.
+        unsafe {
+            _mm_storeu_si128(out.as_mut_ptr().cast(), _mm256_castsi256_si128(packed));
+            _mm_storel_epi64(out.as_mut_ptr().add(16).cast(), _mm256_extracti128_si256::<1>(packed));
+        }
+    }
+}
