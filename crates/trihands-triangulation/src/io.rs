@@ -28,7 +28,7 @@
 //! starts a comment.
 //!
 //! # Outputs (per take, in the output directory; written atomically, temp file then rename)
-//! * `<take>.parquet`: one row per frame and hand (see [`write_parquet`] for the columns).
+//! * `<take>.parquet`: one row per frame and hand (see [`parquet_bytes`] for the columns).
 //! * `<take>.summary.json`: the [`TakeSummary`](crate::pipeline::TakeSummary), written last, so its presence
 //!   marks the take as done (re-runs skip it).
 
