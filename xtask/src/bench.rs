@@ -69,6 +69,10 @@ pub(crate) fn run(root: &Path, args: &[String]) -> Result<()> {
     for script in scripts {
         let area =
             script.parent().and_then(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        // Reference packages conflict (opencv-contrib-python for aniposelib vs opencv-python-headless), so each
+        // area may name its own interpreter: TRIHANDS_PYTHON_GEOMETRY, TRIHANDS_PYTHON_POLICY, …
+        let python =
+            std::env::var(format!("TRIHANDS_PYTHON_{}", area.to_uppercase())).unwrap_or_else(|_| python.clone());
         match Command::new(&python).arg(&script).current_dir(root).output() {
             Err(e) => println!("- {area}: skipped ({python} not runnable: {e})"),
             Ok(out) => {

@@ -4,9 +4,10 @@
 //!   the opt-in features that CI can compile but not run (SocketCAN), and the `video` feature of
 //!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested.
 //! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
-//!   measurements (`fixtures/*/bench_reference.py`, with `$TRIHANDS_PYTHON` or `python3`) where Python and
-//!   their packages are available, then every issue's speed target: measured, target, ratio, met or not
-//!   (`--no-run` reports the figures already in target/criterion without benchmarking again).
+//!   measurements (`fixtures/<area>/bench_reference.py`, with `$TRIHANDS_PYTHON_<AREA>`, `$TRIHANDS_PYTHON` or
+//!   `python3`) where Python and their packages are available, then every issue's speed target: measured,
+//!   target, ratio, met or not (`--no-run` reports the figures already in target/criterion without
+//!   benchmarking again).
 //! * `fixtures --check` — regenerates the golden fixtures in a scratch copy where Python has the reference
 //!   libraries, and compares them numerically with the committed files.
 //! * `check-deps` — fails when a crate depends on a crate above its layer, or `dataset`/`robot` reach burn.
