@@ -13,14 +13,20 @@
 //!
 //! Everything here runs on burn's autodiff graph, whose per-node cost dominates at the `tiny`
 //! size, so the layer is written to minimise nodes: row-flattened linear layers
-//! ([`crate::layers::linear`]), no repeats, one cat per layer for the token modalities.
+//! ([`crate::layers::linear`]), no repeats, one cat per layer for the token modalities. On
+//! `flex` the RoPE + attention core, the RMSNorms, GeGLU and the linear layers are single fused
+//! nodes with hand-written backward passes (`crate::fused`); other backends run the same
+//! function as plain burn ops.
 
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::softmax;
 
 use crate::config::{BackboneConfig, ExpertConfig};
-use crate::layers::{RmsNorm, gelu_tanh, linear};
+use std::sync::Arc;
+
+use crate::fused;
+use crate::layers::{RmsNorm, geglu, linear};
 
 /// One layer of one expert.
 #[derive(Module, Debug)]
@@ -99,8 +105,7 @@ fn rope_tables(
     (hq, kvh, hd): (usize, usize, usize),
     theta: f64,
     q_scale: f64,
-    device: &Device,
-) -> (Tensor<4>, Tensor<4>) {
+) -> fused::Rope {
     let half = hd / 2;
     let heads = hq + 2 * kvh;
     let bp = positions.len() / t.max(1);
@@ -126,8 +131,7 @@ fn rope_tables(
             }
         }
     }
-    let mk = |v: Vec<f32>| Tensor::<1>::from_floats(v.as_slice(), device).reshape([bp, t, heads, hd]);
-    (mk(cos), mk(sin))
+    fused::Rope { cos, sin, bp }
 }
 
 /// The `[hd, hd]` permutation with `x·P = [x₂, x₁]` (halves swapped; exact in floating point).
@@ -174,17 +178,15 @@ impl Backbone {
         let lens: Vec<usize> = xs.iter().map(|x| x.dims()[1]).collect();
         let t: usize = lens.iter().sum();
         let (hq, kvh, hd) = (self.num_heads, self.num_kv_heads.max(1), self.head_dim);
-        let g = hq / kvh;
         let shared: Vec<usize> = (0..t).collect();
         let positions = match positions {
             Some(p) if p.len() == b * t => p,
             _ => shared.as_slice(),
         };
-        let (cos, sin) = rope_tables(positions, t, (hq, kvh, hd), self.rope_theta, (hd as f64).powf(-0.5), &dev);
-        let swap = half_swap(hd, &dev);
-        // Score rows are (query, group) pairs, row t·G + g: tile the bias over the groups once
-        // (a constant, so no graph node).
-        let bias = bias.reshape([b, t, 1, t]).repeat_dim(2, g).reshape([b, 1, t * g, t]);
+        let rope = Arc::new(rope_tables(positions, t, (hq, kvh, hd), self.rope_theta, (hd as f64).powf(-0.5)));
+        // The fused attention (flex) takes the bias as host data; the plain-ops path tiles it.
+        let bias_data = bias.to_data().try_to_vec::<f32>().ok().map(Arc::new);
+        let mut plain: Option<PlainAttention> = None;
         let mut xs = xs;
         let experts = self.experts();
         for l in 0..experts[0].layers.len() {
@@ -194,29 +196,13 @@ impl Backbone {
                 .zip(&layers)
                 .map(|(x, layer)| linear(&layer.qkv, layer.pre_attn_norm.forward(x.clone())))
                 .collect();
-            // RoPE over the whole contiguous projection (V rows have cos = 1, sin = 0), so the
-            // half-swap is a free reshape and one matmul; then q, k, v are views.
-            let heads = hq + 2 * kvh;
             let qkv = Tensor::cat(qkv, 1);
-            let swapped = qkv.clone().reshape([b * t * heads, hd]).matmul(swap.clone()).reshape([b, t, heads, hd]);
-            let qkv = qkv.reshape([b, t, heads, hd]) * cos.clone() + swapped * sin.clone();
-            let q = qkv.clone().narrow(2, 0, hq);
-            let k = qkv.clone().narrow(2, hq, kvh);
-            let v = qkv.narrow(2, hq + kvh, kvh);
-            let (q, k, v) = if kvh == 1 {
-                (q.reshape([b, 1, t * g, hd]), k.reshape([b, 1, t, hd]), v.reshape([b, 1, t, hd]))
-            } else {
-                // [B, T, K, G·hd] → [B, K, T, G·hd] → [B, K, T·G, hd]
-                let q = q.reshape([b, t, kvh, g * hd]).swap_dims(1, 2).reshape([b, kvh, t * g, hd]);
-                (q, k.swap_dims(1, 2), v.swap_dims(1, 2))
-            };
-            let att = softmax(q.matmul(k.swap_dims(2, 3)) + bias.clone(), 3);
-            let ctx = att.matmul(v); // [B, K, T·G, hd]
-            let ctx = if kvh == 1 {
-                ctx.reshape([b, t, hq * hd])
-            } else {
-                ctx.reshape([b, kvh, t, g * hd]).swap_dims(1, 2).reshape([b, t, hq * hd])
-            };
+            let ctx = fused::attention(&qkv, (hq, kvh, hd), Some(rope.clone()), 1.0, bias_data.clone()).unwrap_or_else(
+                || {
+                    let p = plain.get_or_insert_with(|| PlainAttention::new(&rope, &bias, (b, t, hq, kvh, hd), &dev));
+                    p.forward(qkv)
+                },
+            );
             let mut start = 0;
             xs = std::array::from_fn(|i| {
                 let (x, layer, len) = (xs[i].clone(), layers[i], lens[i]);
@@ -224,10 +210,7 @@ impl Backbone {
                 start += len;
                 let x = x + linear(&layer.o, c);
                 let gu = linear(&layer.gate_up, layer.pre_ffw_norm.forward(x.clone()));
-                let i = gu.dims()[2] / 2;
-                let gate = gu.clone().narrow(2, 0, i);
-                let up = gu.narrow(2, i, i);
-                x + linear(&layer.down, gelu_tanh(gate) * up)
+                x + linear(&layer.down, geglu(gu))
             });
         }
         let [a, p, c] = xs;
@@ -236,6 +219,60 @@ impl Backbone {
             self.proprio_expert.final_norm.forward(p),
             self.action_expert.final_norm.forward(c),
         ]
+    }
+}
+
+/// The attention core as plain burn ops (backends other than `flex`; the fused kernel's
+/// reference): RoPE over the whole contiguous projection (V rows have cos = 1, sin = 0), so the
+/// half-swap is a free reshape and one matmul; then q, k, v are views.
+pub(crate) struct PlainAttention {
+    cos: Tensor<4>,
+    sin: Tensor<4>,
+    swap: Tensor<2>,
+    /// `[B, 1, T·G, T]`: score rows are (query, group) pairs, row `t·G + g`.
+    bias: Tensor<4>,
+    dims: (usize, usize, usize, usize, usize),
+}
+
+impl PlainAttention {
+    /// Tables on `device` for `[B, T, (hq + 2·kvh)·hd]` projections and a `[B, 1, T, T]` bias.
+    pub(crate) fn new(
+        rope: &fused::Rope,
+        bias: &Tensor<4>,
+        (b, t, hq, kvh, hd): (usize, usize, usize, usize, usize),
+        device: &Device,
+    ) -> Self {
+        let heads = hq + 2 * kvh;
+        let g = hq / kvh;
+        let mk = |v: &[f32]| Tensor::<1>::from_floats(v, device).reshape([rope.bp, t, heads, hd]);
+        let bias = bias.clone().reshape([b, t, 1, t]).repeat_dim(2, g).reshape([b, 1, t * g, t]);
+        Self { cos: mk(&rope.cos), sin: mk(&rope.sin), swap: half_swap(hd, device), bias, dims: (b, t, hq, kvh, hd) }
+    }
+
+    /// `qkv [B, T, (hq + 2·kvh)·hd]` → context `[B, T, hq·hd]`.
+    pub(crate) fn forward(&self, qkv: Tensor<3>) -> Tensor<3> {
+        let (b, t, hq, kvh, hd) = self.dims;
+        let g = hq / kvh;
+        let heads = hq + 2 * kvh;
+        let swapped = qkv.clone().reshape([b * t * heads, hd]).matmul(self.swap.clone()).reshape([b, t, heads, hd]);
+        let qkv = qkv.reshape([b, t, heads, hd]) * self.cos.clone() + swapped * self.sin.clone();
+        let q = qkv.clone().narrow(2, 0, hq);
+        let k = qkv.clone().narrow(2, hq, kvh);
+        let v = qkv.narrow(2, hq + kvh, kvh);
+        let (q, k, v) = if kvh == 1 {
+            (q.reshape([b, 1, t * g, hd]), k.reshape([b, 1, t, hd]), v.reshape([b, 1, t, hd]))
+        } else {
+            // [B, T, K, G·hd] → [B, K, T, G·hd] → [B, K, T·G, hd]
+            let q = q.reshape([b, t, kvh, g * hd]).swap_dims(1, 2).reshape([b, kvh, t * g, hd]);
+            (q, k.swap_dims(1, 2), v.swap_dims(1, 2))
+        };
+        let att = softmax(q.matmul(k.swap_dims(2, 3)) + self.bias.clone(), 3);
+        let ctx = att.matmul(v); // [B, K, T·G, hd]
+        if kvh == 1 {
+            ctx.reshape([b, t, hq * hd])
+        } else {
+            ctx.reshape([b, kvh, t, g * hd]).swap_dims(1, 2).reshape([b, t, hq * hd])
+        }
     }
 }
 

@@ -13,6 +13,15 @@ use burn::tensor::activation::{leaky_relu, sigmoid};
 /// weight-gradient GEMM per batch element plus a reduction over the batch. Flattening the
 /// leading axes first makes each of those a single GEMM (the same sums).
 pub fn linear<const D: usize>(l: &Linear, x: Tensor<D>) -> Tensor<D> {
+    let bias = l.bias.as_ref().map(|b| b.val());
+    if let Some(y) = crate::fused::linear(&x, &l.weight.val(), bias.as_ref()) {
+        return y;
+    }
+    linear_ops(l, x)
+}
+
+/// [`linear`] as plain burn ops (the fused kernel's reference and fallback).
+pub(crate) fn linear_ops<const D: usize>(l: &Linear, x: Tensor<D>) -> Tensor<D> {
     if D <= 2 {
         return l.forward(x);
     }
@@ -29,6 +38,14 @@ pub fn linear<const D: usize>(l: &Linear, x: Tensor<D>) -> Tensor<D> {
 /// since `(1 + tanh u)/2 = σ(2u)` — so that it costs one fused sigmoid node instead of libm
 /// `powf` and `tanh` per element plus eight graph nodes (burn's `gelu_approximate`).
 pub fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if let Some(y) = crate::fused::gelu_tanh(&x) {
+        return y;
+    }
+    gelu_tanh_ops(x)
+}
+
+/// [`gelu_tanh`] as plain burn ops (the fused kernel's reference and fallback).
+pub(crate) fn gelu_tanh_ops<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     const C: f64 = 2.0 * core::f64::consts::FRAC_2_SQRT_PI * core::f64::consts::FRAC_1_SQRT_2;
     let inner = x.clone().square().mul_scalar(C * 0.044715).add_scalar(C);
     let s = sigmoid(x.clone() * inner);
@@ -53,12 +70,36 @@ impl RmsNorm {
 
     /// Normalises the last axis.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        if let Some(y) = crate::fused::rms_norm(&x, &self.scale.val(), self.eps) {
+            return y;
+        }
+        self.forward_ops(x)
+    }
+
+    /// [`RmsNorm::forward`] as plain burn ops (the fused kernel's reference and fallback).
+    pub(crate) fn forward_ops<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         let ms = x.clone().square().mean_dim(D - 1);
         let inv = ms.add_scalar(self.eps).sqrt().recip();
         let scale = self.scale.val().add_scalar(1.0);
         let shape: [usize; D] = std::array::from_fn(|i| if i == D - 1 { scale.dims()[0] } else { 1 });
         x * inv * scale.reshape(shape)
     }
+}
+
+/// `gelu_tanh(gate)·up` for `gu = [gate, up]` along the last axis (GeGLU), half the width out.
+pub fn geglu<const D: usize>(gu: Tensor<D>) -> Tensor<D> {
+    if let Some(y) = crate::fused::geglu(&gu) {
+        return y;
+    }
+    geglu_ops(gu)
+}
+
+/// [`geglu`] as plain burn ops (the fused kernel's reference and fallback).
+pub(crate) fn geglu_ops<const D: usize>(gu: Tensor<D>) -> Tensor<D> {
+    let i = gu.dims()[D - 1] / 2;
+    let gate = gu.clone().narrow(D - 1, 0, i);
+    let up = gu.narrow(D - 1, i, i);
+    gelu_tanh_ops(gate) * up
 }
 
 /// A LeakyReLU MLP (`layers` linear layers, activation between them, none after the last).
@@ -87,7 +128,10 @@ impl Mlp {
         for (i, l) in self.layers.iter().enumerate() {
             x = linear(l, x);
             if i + 1 < n {
-                x = leaky_relu(x, self.slope);
+                x = match crate::fused::leaky_relu(&x, self.slope) {
+                    Some(y) => y,
+                    None => leaky_relu(x, self.slope),
+                };
             }
         }
         x

@@ -59,6 +59,7 @@ pub mod device;
 pub mod egobridge;
 pub mod error;
 pub mod flow;
+mod fused;
 pub mod import;
 pub mod layers;
 pub mod model;

@@ -161,8 +161,18 @@ impl SiglipAttention {
         let [b, t, d] = x.dims();
         let h = self.heads.max(1);
         let hd = d / h;
+        let scale = (hd as f64).powf(-0.5);
+        if d == h * hd && crate::fused::on_flex(&x) {
+            let qkv = Tensor::cat(
+                vec![linear(&self.q_proj, x.clone()), linear(&self.k_proj, x.clone()), linear(&self.v_proj, x.clone())],
+                2,
+            );
+            if let Some(y) = crate::fused::attention(&qkv, (h, h, hd), None, scale, None) {
+                return linear(&self.out_proj, y);
+            }
+        }
         let split = |y: Tensor<3>| y.reshape([b, t, h, hd]).swap_dims(1, 2);
-        let q = split(linear(&self.q_proj, x.clone())).mul_scalar((hd as f64).powf(-0.5));
+        let q = split(linear(&self.q_proj, x.clone())).mul_scalar(scale);
         let k = split(linear(&self.k_proj, x.clone()));
         let v = split(linear(&self.v_proj, x));
         let att = softmax(q.matmul(k.swap_dims(2, 3)), 3);
