@@ -2,8 +2,8 @@
 //!
 //! * `geometry/build_map` — building the remap table (one Fisheye624 projection per target pixel).
 //! * `geometry/remap_opencv_linear`, `geometry/remap_bilinear`, `geometry/remap_nearest` — applying a prepared
-//!   table to an RGB8 1408² frame (target pixels per second); `remap_opencv_linear_portable` is the
-//!   OpenCV-exact kernel without AVX2. `fixtures/geometry/bench_reference.py` times
+//!   table to an RGB8 1408² frame (target pixels per second); `*_portable` are the bilinear kernels
+//!   without AVX2. `fixtures/geometry/bench_reference.py` times
 //!   cv2.remap INTER_LINEAR on the same shapes; the target is ≥ 1.5× faster than cv2.remap.
 
 use std::hint::black_box;
@@ -52,9 +52,9 @@ fn bench(c: &mut Criterion) {
         group.bench_function(id, |b| {
             b.iter(|| prepared.apply_into(black_box(&src), &mut dst).expect("sizes match"));
         });
-        if interpolation == Interpolation::OpenCvLinear {
+        if interpolation != Interpolation::Nearest {
             // The same integers without the AVX2 kernel (what CPUs without it run).
-            group.bench_function("remap_opencv_linear_portable", |b| {
+            group.bench_function(format!("{id}_portable"), |b| {
                 b.iter(|| prepared.apply_into_portable(black_box(&src), &mut dst).expect("sizes match"));
             });
         }

@@ -14,9 +14,9 @@
 //! the trihands map: it rejects invalid directions of any model instead.
 //!
 //! For speed, [`RemapTable::prepare`] turns a table into [`PreparedRemap`] once (integer offsets and
-//! weights per pixel); applying it is a gather of four taps per channel, parallel over rows. The OpenCV-exact
-//! kernel runs eight pixels at a time with AVX2 where the CPU has it (checked at run time; the portable
-//! kernel computes the same integers elsewhere).
+//! weights per pixel); applying it is a gather of four taps per channel, parallel over rows. Both bilinear
+//! kernels run eight pixels at a time with AVX2 where the CPU has it (checked at run time; the portable
+//! kernels compute the same integers elsewhere).
 
 use image::RgbImage;
 use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
@@ -303,6 +303,7 @@ impl PreparedRemap {
                 destination.height()
             )));
         }
+        let _ = allow_vector; // only read where a vector kernel exists
         let src: &[u8] = source.as_raw();
         let dst: &mut [u8] = destination;
         let stride = self.source_size.width as usize * 3;
@@ -317,26 +318,20 @@ impl PreparedRemap {
                     self.apply_rim(src, dst);
                     return Ok(());
                 }
-                let _ = allow_vector;
                 rows.for_each(|((row, offsets), weights)| opencv_row_portable(src, stride, offsets, weights, row));
             }
-            Interpolation::Bilinear => rows.for_each(|((row, offsets), fractions)| {
-                for ((out, &o), &f) in row.chunks_exact_mut(3).zip(offsets).zip(fractions) {
-                    let o = o as usize;
-                    let Some((top, bottom)) = src.get(o..o + 6).zip(src.get(o + stride..o + stride + 6)) else {
-                        out.fill(0);
-                        continue;
-                    };
-                    let w = bilinear_weight(f);
-                    for c in 0..3 {
-                        let acc = w[0] * u64::from(top[c])
-                            + w[1] * u64::from(top[c + 3])
-                            + w[2] * u64::from(bottom[c])
-                            + w[3] * u64::from(bottom[c + 3]);
-                        out[c] = ((acc + (1 << 31)) >> 32).min(255) as u8;
-                    }
+            Interpolation::Bilinear => {
+                let portable = |offsets: &[u32], fractions: &[u32], row: &mut [u8]| {
+                    bilinear_row_portable(src, stride, offsets, fractions, row)
+                };
+                #[cfg(target_arch = "x86_64")]
+                if allow_vector && let Some(kernel) = avx2::BilinearRowKernel::new(src, stride) {
+                    rows.for_each(|((row, offsets), fractions)| kernel.row(offsets, fractions, row, portable));
+                    self.apply_rim(src, dst);
+                    return Ok(());
                 }
-            }),
+                rows.for_each(|((row, offsets), fractions)| portable(offsets, fractions, row));
+            }
             Interpolation::Nearest => rows.for_each(|((row, offsets), _)| {
                 for (out, &o) in row.chunks_exact_mut(3).zip(offsets) {
                     let o = o as usize;
@@ -386,6 +381,25 @@ impl PreparedRemap {
                     *out = value as u8;
                 }
             }
+        }
+    }
+}
+
+/// The portable float-bilinear kernel for one destination row (sentinel offsets read as the border).
+fn bilinear_row_portable(src: &[u8], stride: usize, offsets: &[u32], fractions: &[u32], row: &mut [u8]) {
+    for ((out, &o), &f) in row.chunks_exact_mut(3).zip(offsets).zip(fractions) {
+        let o = o as usize;
+        let Some((top, bottom)) = src.get(o..o + 6).zip(src.get(o + stride..o + stride + 6)) else {
+            out.fill(0);
+            continue;
+        };
+        let w = bilinear_weight(f);
+        for c in 0..3 {
+            let acc = w[0] * u64::from(top[c])
+                + w[1] * u64::from(top[c + 3])
+                + w[2] * u64::from(bottom[c])
+                + w[3] * u64::from(bottom[c + 3]);
+            out[c] = ((acc + (1 << 31)) >> 32).min(255) as u8;
         }
     }
 }
@@ -563,6 +577,24 @@ mod tests {
         })
     }
 
+    /// Bilinear interpolation in f64 with a zero border.
+    fn float_reference(src: &RgbImage, x: f32, y: f32) -> [f64; 3] {
+        let (x, y) = (f64::from(x), f64::from(y));
+        let (x0, y0) = (x.floor(), y.floor());
+        let (ax, ay) = (x - x0, y - y0);
+        let tap = |x: f64, y: f64, c: usize| -> f64 {
+            if x < 0.0 || y < 0.0 || x >= f64::from(src.width()) || y >= f64::from(src.height()) {
+                0.0
+            } else {
+                f64::from(src.get_pixel(x as u32, y as u32)[c])
+            }
+        };
+        std::array::from_fn(|c| {
+            (1.0 - ay) * ((1.0 - ax) * tap(x0, y0, c) + ax * tap(x0 + 1.0, y0, c))
+                + ay * ((1.0 - ax) * tap(x0, y0 + 1.0, c) + ax * tap(x0 + 1.0, y0 + 1.0, c))
+        })
+    }
+
     #[test]
     fn vector_and_portable_kernels_match_the_definition_everywhere() {
         // Random maps over and beyond a small noisy source (rim, border, invalid entries, the bottom-right
@@ -574,11 +606,14 @@ mod tests {
             state ^= state << 17;
             state
         };
-        for (sw, sh, dw, dh) in [(37, 23, 29, 11), (16, 16, 64, 9), (3, 2, 13, 5), (1, 1, 9, 2), (200, 150, 101, 7)] {
+        // The last case keeps all but 1 % of the taps inside, so that most 8-pixel steps run vectorised.
+        let cases =
+            [(37, 23, 29, 11, 10), (16, 16, 64, 9, 10), (3, 2, 13, 5, 10), (1, 1, 9, 2, 10), (200, 150, 101, 7, 10)];
+        for (sw, sh, dw, dh, edge_rate) in cases.into_iter().chain([(300, 200, 203, 40, 1000)]) {
             let src = RgbImage::from_fn(sw, sh, |_, _| Rgb([next() as u8, next() as u8, next() as u8]));
             let n = (dw * dh) as usize;
             let coordinate = |r: u64, extent: u32| -> f32 {
-                match r % 10 {
+                match r % edge_rate {
                     0 => f32::NAN,
                     1 => (r >> 8) as f32 % 3.0 - 1.5,
                     2 => extent as f32 - 1.5 + (r >> 8) as f32 % 2.0,
@@ -588,15 +623,25 @@ mod tests {
             let map_x: Vec<f32> = (0..n).map(|_| coordinate(next(), sw)).collect();
             let map_y: Vec<f32> = (0..n).map(|_| coordinate(next(), sh)).collect();
             let table = RemapTable::from_maps(ImageSize::new(dw, dh), map_x.clone(), map_y.clone()).unwrap();
-            let prepared = table.prepare(ImageSize::new(sw, sh), Interpolation::OpenCvLinear);
-            let fast = prepared.apply(&src).unwrap();
-            let mut portable = RgbImage::new(dw, dh);
-            prepared.apply_into_portable(&src, &mut portable).unwrap();
-            assert_eq!(fast, portable, "{sw}×{sh} → {dw}×{dh}");
+            let run = |interpolation| {
+                let prepared = table.prepare(ImageSize::new(sw, sh), interpolation);
+                let fast = prepared.apply(&src).unwrap();
+                let mut portable = RgbImage::new(dw, dh);
+                prepared.apply_into_portable(&src, &mut portable).unwrap();
+                assert_eq!(fast, portable, "{interpolation:?} {sw}×{sh} → {dw}×{dh}");
+                fast
+            };
+            let (opencv, bilinear) = (run(Interpolation::OpenCvLinear), run(Interpolation::Bilinear));
             for (i, (x, y)) in map_x.iter().zip(&map_y).enumerate() {
-                let expected = if x.is_finite() && y.is_finite() { opencv_reference(&src, *x, *y) } else { [0; 3] };
-                let got = fast.get_pixel(i as u32 % dw, i as u32 / dw).0;
-                assert_eq!(got, expected, "{sw}×{sh} pixel {i} at ({x}, {y})");
+                let valid = x.is_finite() && y.is_finite();
+                let at = |image: &RgbImage| image.get_pixel(i as u32 % dw, i as u32 / dw).0;
+                let expected = if valid { opencv_reference(&src, *x, *y) } else { [0; 3] };
+                assert_eq!(at(&opencv), expected, "{sw}×{sh} pixel {i} at ({x}, {y})");
+                // Float bilinear: within one level of the exact float blend (fractions are quantised to 2⁻¹⁶).
+                let expected = if valid { float_reference(&src, *x, *y) } else { [0.0; 3] };
+                for (got, want) in at(&bilinear).iter().zip(expected) {
+                    assert!((f64::from(*got) - want).abs() <= 0.51, "{sw}×{sh} pixel {i}: {got} vs {want}");
+                }
             }
         }
     }

@@ -1,4 +1,5 @@
-//! The OpenCV-exact bilinear kernel with AVX2, eight destination pixels per step.
+//! The bilinear kernels with AVX2, eight destination pixels per step: OpenCV-exact (below) and float
+//! bilinear ([`BilinearRowKernel`]).
 //!
 //! Per pixel, the two tap rows are loaded as 8 bytes each into one 128-bit lane (`[r₀₀ g₀₀ b₀₀ r₀₁ g₀₁ b₀₁ · ·]`
 //! and the row below), shuffled to byte pairs `(I₀₀, I₀₁), (I₁₀, I₁₁)` per channel, multiplied by the byte
@@ -88,10 +89,6 @@ unsafe fn pixel_pair(src: *const u8, stride: usize, lo: u32, hi: u32, weights: _
 /// The vector part of a row: `offsets.len()` is a multiple of 8 and `row` holds at least that many pixels.
 #[target_feature(enable = "avx2")]
 unsafe fn row_avx2(src: *const u8, stride: usize, offsets: &[u32], weights: &[u32], row: &mut [u8]) {
-    let compact = _mm256_setr_epi8(
-        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
-    );
-    let join = _mm256_setr_epi32(0, 1, 2, 4, 5, 6, 3, 7);
     for ((offsets, weights), out) in offsets.chunks_exact(8).zip(weights.chunks_exact(8)).zip(row.chunks_exact_mut(24))
     {
         // SAFETY: `weights` has 8 entries (32 bytes); the pair loads are covered by the caller's bounds check.
@@ -106,13 +103,118 @@ unsafe fn row_avx2(src: *const u8, stride: usize, offsets: &[u32], weights: &[u3
                 pixel_pair(src, stride, offsets[3], offsets[7], spread(3)),
             )
         };
-        // Lane 0 → pixels 0..4, lane 1 → pixels 4..8, each [r g b 0]; compact to 12 bytes per lane, then join.
-        let bytes = _mm256_packus_epi16(_mm256_packus_epi32(p0, p1), _mm256_packus_epi32(p2, p3));
-        let packed = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(bytes, compact), join);
-        // SAFETY: `out` is exactly 24 bytes: 16 + 8.
-        unsafe {
-            _mm_storeu_si128(out.as_mut_ptr().cast(), _mm256_castsi256_si128(packed));
-            _mm_storel_epi64(out.as_mut_ptr().add(16).cast(), _mm256_extracti128_si256::<1>(packed));
+        // SAFETY: `out` is exactly 24 bytes.
+        unsafe { store_eight([p0, p1, p2, p3], out) };
+    }
+}
+
+/// The float-bilinear kernel ([`Interpolation::Bilinear`](super::Interpolation::Bilinear)) with AVX2.
+///
+/// With s = 2¹⁶ and fractions (aₓ, a_y) in 1/s px the portable kernel computes
+/// `Σ = (s−aₓ)(s−a_y)·I₀₀ + aₓ(s−a_y)·I₀₁ + (s−aₓ)a_y·I₁₀ + aₓa_y·I₁₁` and `(Σ + 2³¹) >> 32`. Here the rows
+/// are first blended exactly in 32 bits, `Hᵣ = s·Iᵣ₀ + aₓ·(Iᵣ₁ − Iᵣ₀)` (|·| < 2²⁵), then
+/// `Σ = s·H₀ + a_y·(H₁ − H₀)` (< 2⁴¹) and `(Σ + 2³¹) >> 32` exactly in 64 bits: the same integers.
+pub(super) struct BilinearRowKernel<'a> {
+    src: &'a [u8],
+    stride: usize,
+    max_offset: usize,
+}
+
+impl<'a> BilinearRowKernel<'a> {
+    /// `None` when the CPU lacks AVX2 or the source is too small for 8-byte reads of two rows.
+    pub(super) fn new(src: &'a [u8], stride: usize) -> Option<Self> {
+        let max_offset = src.len().checked_sub(stride + 8)?;
+        is_x86_feature_detected!("avx2").then_some(Self { src, stride, max_offset })
+    }
+
+    /// One destination row. Eight-pixel steps whose taps are all readable run vectorised (sentinel offsets
+    /// of border and rim pixels, and taps in the source's last bytes, leave their step to `portable`).
+    pub(super) fn row(
+        &self,
+        offsets: &[u32],
+        fractions: &[u32],
+        row: &mut [u8],
+        portable: impl Fn(&[u32], &[u32], &mut [u8]),
+    ) {
+        let n = offsets.len().min(fractions.len()).min(row.len() / 3);
+        let steps = offsets[..n].chunks_exact(8).zip(fractions[..n].chunks_exact(8)).zip(row.chunks_exact_mut(24));
+        for ((o, f), out) in steps {
+            if o.iter().all(|&o| o as usize <= self.max_offset) {
+                // SAFETY: AVX2 was detected in `new`; every offset is ≤ max_offset, so both 8-byte reads at
+                // `o` and `o + stride` lie inside `src`; the step writes exactly its 24 bytes.
+                unsafe { bilinear_step(self.src.as_ptr(), self.stride, o, f, out) };
+            } else {
+                portable(o, f, out);
+            }
         }
+        let tail = n / 8 * 8;
+        portable(&offsets[tail..n], &fractions[tail..n], &mut row[tail * 3..n * 3]);
+    }
+}
+
+/// Eight bilinear pixels (offsets all readable).
+#[target_feature(enable = "avx2")]
+unsafe fn bilinear_step(src: *const u8, stride: usize, offsets: &[u32], fractions: &[u32], out: &mut [u8]) {
+    // SAFETY: 8 fractions = 32 bytes.
+    let all = unsafe { _mm256_loadu_si256(fractions.as_ptr().cast()) };
+    let lane = |a: i8, b: i8, c: i8| {
+        _mm256_setr_epi8(
+            a, -1, -1, -1, b, -1, -1, -1, c, -1, -1, -1, -1, -1, -1, -1, a, -1, -1, -1, b, -1, -1, -1, c, -1, -1, -1,
+            -1, -1, -1, -1,
+        )
+    };
+    let (i00, i01, i10, i11) = (lane(0, 1, 2), lane(3, 4, 5), lane(8, 9, 10), lane(11, 12, 13));
+    let mut sums = [_mm256_setzero_si256(); 4];
+    for (k, sum) in sums.iter_mut().enumerate() {
+        let load = |o: u32| unsafe {
+            let top = _mm_loadl_epi64(src.add(o as usize).cast());
+            _mm_castpd_si128(_mm_loadh_pd(_mm_castsi128_pd(top), src.add(o as usize + stride).cast()))
+        };
+        let taps = _mm256_inserti128_si256::<1>(_mm256_castsi128_si256(load(offsets[k])), load(offsets[k + 4]));
+        let k = k as i32;
+        let f = _mm256_permutevar8x32_epi32(all, _mm256_setr_epi32(k, k, k, k, k + 4, k + 4, k + 4, k + 4));
+        let ax = _mm256_and_si256(f, _mm256_set1_epi32(0xffff));
+        let ay = _mm256_srli_epi32::<16>(f);
+        let blend = |left: __m256i, right: __m256i| {
+            let (l, r) = (_mm256_shuffle_epi8(taps, left), _mm256_shuffle_epi8(taps, right));
+            _mm256_add_epi32(_mm256_slli_epi32::<16>(l), _mm256_mullo_epi32(ax, _mm256_sub_epi32(r, l)))
+        };
+        let h0 = blend(i00, i01);
+        let d = _mm256_sub_epi32(blend(i10, i11), h0);
+        // Σ = s·H₀ + a_y·D in 64 bits, even and odd 32-bit lanes apart (vpmuldq multiplies the even ones);
+        // the result, (Σ + 2³¹) >> 32, is the high half of each 64-bit sum.
+        let low = _mm256_set1_epi64x(0xffff_ffff);
+        let round = _mm256_set1_epi64x(1 << 31);
+        let even = _mm256_add_epi64(
+            _mm256_add_epi64(_mm256_slli_epi64::<16>(_mm256_and_si256(h0, low)), _mm256_mul_epi32(ay, d)),
+            round,
+        );
+        let odd = _mm256_add_epi64(
+            _mm256_add_epi64(
+                _mm256_slli_epi64::<16>(_mm256_srli_epi64::<32>(h0)),
+                _mm256_mul_epi32(_mm256_srli_epi64::<32>(ay), _mm256_srli_epi64::<32>(d)),
+            ),
+            round,
+        );
+        *sum = _mm256_blend_epi32::<0b1010_1010>(_mm256_srli_epi64::<32>(even), odd);
+    }
+    // SAFETY: `out` is exactly 24 bytes.
+    unsafe { store_eight(sums, out) };
+}
+
+/// Packs eight `[r g b 0]` 32-bit pixels — pixel k in lane 0 and k + 4 in lane 1 of `sums[k]` — to 24 bytes.
+#[target_feature(enable = "avx2")]
+unsafe fn store_eight(sums: [__m256i; 4], out: &mut [u8]) {
+    let compact = _mm256_setr_epi8(
+        0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1, 0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+    );
+    let bytes = _mm256_packus_epi16(_mm256_packus_epi32(sums[0], sums[1]), _mm256_packus_epi32(sums[2], sums[3]));
+    let packed =
+        _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(bytes, compact), _mm256_setr_epi32(0, 1, 2, 4, 5, 6, 3, 7));
+    debug_assert!(out.len() >= 24);
+    // SAFETY (caller): `out` holds 24 bytes: 16 + 8.
+    unsafe {
+        _mm_storeu_si128(out.as_mut_ptr().cast(), _mm256_castsi256_si128(packed));
+        _mm_storel_epi64(out.as_mut_ptr().add(16).cast(), _mm256_extracti128_si256::<1>(packed));
     }
 }
