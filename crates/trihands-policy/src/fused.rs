@@ -829,8 +829,9 @@ mod tests {
         let (b, t, h, hd) = (2, 5, 2, 4);
         let x = rand([b, t, 3 * h * hd], 8, 1.5, &d);
         let scale = 0.5f64;
-        let (yf, gf) =
-            value_and_grads(std::slice::from_ref(&x), |x| attention(&x[0], (h, h, hd), None, scale, None).expect("fused"));
+        let (yf, gf) = value_and_grads(std::slice::from_ref(&x), |x| {
+            attention(&x[0], (h, h, hd), None, scale, None).expect("fused")
+        });
         let (yp, gp) = value_and_grads(&[x], |x| {
             let split = |i: usize| x[0].clone().narrow(2, i * h * hd, h * hd).reshape([b, t, h, hd]).swap_dims(1, 2);
             let (q, k, v) = (split(0).mul_scalar(scale), split(1), split(2));

@@ -163,11 +163,14 @@ impl SiglipAttention {
         let hd = d / h;
         let scale = (hd as f64).powf(-0.5);
         if d == h * hd && crate::fused::on_flex(&x) {
-            let qkv = Tensor::cat(
-                vec![linear(&self.q_proj, x.clone()), linear(&self.k_proj, x.clone()), linear(&self.v_proj, x.clone())],
-                2,
-            );
-            if let Some(y) = crate::fused::attention(&qkv, (h, h, hd), None, scale, None) {
+            // One product with the three projections' weights side by side (the HF parameters
+            // stay separate): the same values as three linears and a cat of their outputs.
+            let ls = [&self.q_proj, &self.k_proj, &self.v_proj];
+            let w = Tensor::cat(ls.iter().map(|l| l.weight.val()).collect(), 1);
+            let bias: Option<Vec<Tensor<1>>> = ls.iter().map(|l| l.bias.as_ref().map(|b| b.val())).collect();
+            let bias = bias.map(|b| Tensor::cat(b, 0));
+            let qkv = crate::fused::linear(&x, &w, bias.as_ref());
+            if let Some(y) = qkv.and_then(|qkv| crate::fused::attention(&qkv, (h, h, hd), None, scale, None)) {
                 return linear(&self.out_proj, y);
             }
         }
