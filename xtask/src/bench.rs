@@ -141,7 +141,11 @@ const TARGETS: &[(u32, &str, Goal)] = &[
     (4, "mano/ik_batch_1024", Goal::RateTimes { reference: "mano/torch_adam_ik_fps", factor: 1.0 }),
     (5, "dataset/chunks_stats", Goal::TimeBelowMs(60_000.0)),
     (5, "dataset/image_pipeline", Goal::RateAtLeast(200.0)),
-    (6, "policy/train_step_tiny", Goal::FasterThan { reference: "policy/train_step_tiny/pytorch_ms", factor: 1.0 }),
+    (
+        6,
+        "policy/train_step_tiny",
+        Goal::FasterThan { reference: "policy/train_step_tiny/pytorch_best_ms", factor: 1.0 },
+    ),
     (6, "policy/act_tiny", Goal::TimeBelowMs(50.0)),
 ];
 
