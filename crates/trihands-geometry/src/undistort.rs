@@ -28,6 +28,26 @@ use crate::error::{GeometryError, Result};
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 
+/// Elsewhere no vector kernel exists: an `Avx2Source` is never made.
+#[cfg(not(target_arch = "x86_64"))]
+mod avx2 {
+    pub(super) enum Avx2Source {}
+
+    impl Avx2Source {
+        pub(super) fn new(_src: &[u8], _stride: usize) -> Option<Self> {
+            None
+        }
+
+        pub(super) fn opencv_row(&self, _: &[u32], _: &[u32], _: &mut [u8]) {
+            match *self {}
+        }
+
+        pub(super) fn bilinear_row(&self, _: &[u32], _: &[u32], _: &mut [u8]) {
+            match *self {}
+        }
+    }
+}
+
 /// How to sample the source image.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Interpolation {
@@ -303,35 +323,22 @@ impl PreparedRemap {
                 destination.height()
             )));
         }
-        let _ = allow_vector; // only read where a vector kernel exists
         let src: &[u8] = source.as_raw();
         let dst: &mut [u8] = destination;
         let stride = self.source_size.width as usize * 3;
         let width = self.size.width as usize;
+        let vector = if allow_vector { avx2::Avx2Source::new(src, stride) } else { None };
         let rows =
             dst.par_chunks_mut(width * 3).zip(self.offsets.par_chunks(width)).zip(self.fractions.par_chunks(width));
         match self.interpolation {
-            Interpolation::OpenCvLinear => {
-                #[cfg(target_arch = "x86_64")]
-                if allow_vector && let Some(kernel) = avx2::OpenCvRowKernel::new(src, stride) {
-                    rows.for_each(|((row, offsets), weights)| kernel.row(offsets, weights, row));
-                    self.apply_rim(src, dst);
-                    return Ok(());
-                }
-                rows.for_each(|((row, offsets), weights)| opencv_row_portable(src, stride, offsets, weights, row));
-            }
-            Interpolation::Bilinear => {
-                let portable = |offsets: &[u32], fractions: &[u32], row: &mut [u8]| {
-                    bilinear_row_portable(src, stride, offsets, fractions, row)
-                };
-                #[cfg(target_arch = "x86_64")]
-                if allow_vector && let Some(kernel) = avx2::BilinearRowKernel::new(src, stride) {
-                    rows.for_each(|((row, offsets), fractions)| kernel.row(offsets, fractions, row, portable));
-                    self.apply_rim(src, dst);
-                    return Ok(());
-                }
-                rows.for_each(|((row, offsets), fractions)| portable(offsets, fractions, row));
-            }
+            Interpolation::OpenCvLinear => rows.for_each(|((row, offsets), weights)| match &vector {
+                Some(v) => v.opencv_row(offsets, weights, row),
+                None => opencv_row_portable(src, stride, offsets, weights, row),
+            }),
+            Interpolation::Bilinear => rows.for_each(|((row, offsets), fractions)| match &vector {
+                Some(v) => v.bilinear_row(offsets, fractions, row),
+                None => bilinear_row_portable(src, stride, offsets, fractions, row),
+            }),
             Interpolation::Nearest => rows.for_each(|((row, offsets), _)| {
                 for (out, &o) in row.chunks_exact_mut(3).zip(offsets) {
                     let o = o as usize;
