@@ -736,22 +736,27 @@ mod tests {
         (vals(&y), gs)
     }
 
+    /// A one-input fused op against its plain-ops reference: values to 1e-6, gradients to 1e-5.
+    fn check_unary<const D: usize>(
+        x: Tensor<D>,
+        fused: impl Fn(&Tensor<D>) -> Option<Tensor<D>>,
+        plain: impl Fn(Tensor<D>) -> Tensor<D>,
+        what: &str,
+    ) {
+        let (yf, gf) = value_and_grads(std::slice::from_ref(&x), |x| fused(&x[0]).expect("fused op on flex"));
+        let (yp, gp) = value_and_grads(&[x], |x| plain(x[0].clone()));
+        assert_close(&yf, &yp, 1e-6, &format!("{what} value"));
+        assert_close(&gf[0], &gp[0], 1e-5, &format!("{what} grad"));
+    }
+
     #[test]
     fn gelu_matches_plain_ops_and_gradients() {
-        let x = rand([6, 40], 1, 4.0, &dev());
-        let (yf, gf) = value_and_grads(std::slice::from_ref(&x), |x| gelu_tanh(&x[0]).expect("fused gelu on flex"));
-        let (yp, gp) = value_and_grads(&[x], |x| gelu_tanh_ops(x[0].clone()));
-        assert_close(&yf, &yp, 1e-6, "gelu value");
-        assert_close(&gf[0], &gp[0], 1e-5, "gelu grad");
+        check_unary(rand([6, 40], 1, 4.0, &dev()), gelu_tanh, gelu_tanh_ops, "gelu");
     }
 
     #[test]
     fn geglu_matches_plain_ops_and_gradients() {
-        let x = rand([2, 5, 24], 2, 3.0, &dev());
-        let (yf, gf) = value_and_grads(std::slice::from_ref(&x), |x| geglu(&x[0]).expect("fused geglu on flex"));
-        let (yp, gp) = value_and_grads(&[x], |x| geglu_ops(x[0].clone()));
-        assert_close(&yf, &yp, 1e-6, "geglu value");
-        assert_close(&gf[0], &gp[0], 1e-5, "geglu grad");
+        check_unary(rand([2, 5, 24], 2, 3.0, &dev()), geglu, geglu_ops, "geglu");
     }
 
     #[test]
