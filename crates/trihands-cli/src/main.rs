@@ -32,6 +32,8 @@ enum Command {
     Robot(cmd::robot::RobotArgs),
     /// Evaluation statistics: success rates with Clopper–Pearson, Wilson and Gaussian intervals, from rollout logs.
     Eval(cmd::eval::EvalArgs),
+    /// Experiments: the cotraining comparison with several seeds, paired episodes and bootstrap intervals.
+    Experiment(cmd::experiment::ExperimentArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -46,5 +48,6 @@ fn main() -> anyhow::Result<()> {
         Command::Policy(args) => cmd::policy::run(args),
         Command::Robot(args) => cmd::robot::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Experiment(args) => cmd::experiment::run(args),
     }
 }

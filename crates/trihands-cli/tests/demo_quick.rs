@@ -58,7 +58,7 @@ fn quick_demo_runs_every_stage() {
     // Policies: checkpoints and loss logs with one row per step.
     for name in ["cotrained", "robot-only"] {
         let ckpt = out.join("policies").join(name);
-        for f in ["config.json", "stats.json", "model.bpk", "loss.csv"] {
+        for f in ["config.json", "stats.json", "model.bpk", "loss.csv", "validation.csv"] {
             non_empty(&ckpt.join(f));
         }
         let rows = std::fs::read_to_string(ckpt.join("loss.csv")).unwrap().lines().count();
@@ -71,7 +71,9 @@ fn quick_demo_runs_every_stage() {
     let table = SuccessTable::from_records(&records, 0.95).unwrap();
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains(&table.to_markdown()), "report table differs from the one recomputed from the log");
-    for section in ["## 1.", "## 2.", "## 3.", "## 4.", "## 5.", "## Results", "What this run shows"] {
+    for section in
+        ["## 1.", "## 2.", "## 3.", "## 4.", "## 5.", "## Results", "What this run shows", "Action-path oracle"]
+    {
         assert!(report.contains(section), "report lacks {section}");
     }
     png(&out.join("eval/success.png"));

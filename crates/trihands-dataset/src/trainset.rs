@@ -429,12 +429,54 @@ pub struct RobotImportConfig {
     pub grasp_threshold: f64,
     /// Source features copied through unchanged (default none; e.g. `observation.images.wrist`).
     pub carry: Vec<String>,
+    /// Feature with the *measured* TCP pose in the same layout as `pose_key` (lerobot's
+    /// `observation.state`), stored as the training set's `observation.state`: what a policy sees as
+    /// proprioception when it runs. `None` (default): the commanded pose at `t`, which the arm reaches
+    /// only at `t + 1`, so the state a policy is trained on differs from the one it is given on the arm.
+    #[serde(default)]
+    pub state_key: Option<String>,
 }
 
 impl Default for RobotImportConfig {
     fn default() -> Self {
-        Self { pose_key: "action".into(), grasp_threshold: 0.01, carry: Vec::new() }
+        Self { pose_key: "action".into(), grasp_threshold: 0.01, carry: Vec::new(), state_key: None }
     }
+}
+
+/// Reads a 10-D `[xyz, 6D rotation, gripper]` column of rows `from..to` as poses and gripper values.
+fn pose_rows(source: &LeRobotDataset, key: &str, from: usize, to: usize) -> Result<(Vec<Pose>, Vec<f64>)> {
+    let col = source
+        .frames
+        .columns
+        .get(key)
+        .ok_or_else(|| DatasetError::MissingColumn { path: source.root.join("data"), column: key.to_string() })?;
+    let dim = match col {
+        Column::F32 { dim, .. } | Column::F64 { dim, .. } => *dim,
+        _ => 0,
+    };
+    if dim != 10 {
+        return Err(DatasetError::ColumnType {
+            path: source.root.join("data"),
+            column: key.to_string(),
+            expected: "float vector of 10 (xyz, 6D rotation, gripper)".into(),
+            found: format!("{dim} values"),
+        });
+    }
+    let mut poses = Vec::with_capacity(to.saturating_sub(from));
+    let mut gripper = Vec::with_capacity(to.saturating_sub(from));
+    for row in from..to {
+        let v = col.row_f64(row).ok_or_else(|| DatasetError::InvalidInput(format!("row {row} missing")))?;
+        let mut six = [0.0; 6];
+        six.copy_from_slice(&v[3..9]);
+        let r = rotation_from_6d(&six).map_err(|_| DatasetError::NonFinite {
+            path: source.root.join("data"),
+            row,
+            column: format!("{key} (degenerate rotation)"),
+        })?;
+        poses.push(pose_from_parts(&r, &nalgebra::Vector3::new(v[0], v[1], v[2])));
+        gripper.push(v[9]);
+    }
+    Ok((poses, gripper))
 }
 
 fn slice_column(col: &Column, from: usize, frames: &[usize]) -> Column {
@@ -458,21 +500,10 @@ fn slice_column(col: &Column, from: usize, frames: &[usize]) -> Column {
 
 /// Imports a LeRobot robot dataset (v2.1 or v3.0, already opened) into a robot training set.
 pub fn import_robot(source: &LeRobotDataset, import: &RobotImportConfig, cfg: &BuildConfig) -> Result<TrainSet> {
-    let col = source.frames.columns.get(&import.pose_key).ok_or_else(|| DatasetError::MissingColumn {
-        path: source.root.join("data"),
-        column: import.pose_key.clone(),
-    })?;
-    let dim = match col {
-        Column::F32 { dim, .. } | Column::F64 { dim, .. } => *dim,
-        _ => 0,
-    };
-    if dim != 10 {
-        return Err(DatasetError::ColumnType {
-            path: source.root.join("data"),
-            column: import.pose_key.clone(),
-            expected: "float vector of 10 (xyz, 6D rotation, gripper)".into(),
-            found: format!("{dim} values"),
-        });
+    // Types are checked up front, before any episode is read.
+    pose_rows(source, &import.pose_key, 0, 0)?;
+    if let Some(k) = &import.state_key {
+        pose_rows(source, k, 0, 0)?;
     }
     let mut features = base_features(cfg);
     for k in &import.carry {
@@ -491,20 +522,7 @@ pub fn import_robot(source: &LeRobotDataset, import: &RobotImportConfig, cfg: &B
     let mut builder = DatasetBuilder::new(source.info.fps, source.info.robot_type.as_deref(), features)?;
     let mut acc = chunk_stats_accumulator(&cfg.space);
     for (e, meta) in source.episodes.iter().enumerate() {
-        let mut poses = Vec::with_capacity(meta.length);
-        let mut gripper = Vec::with_capacity(meta.length);
-        for row in meta.from..meta.to {
-            let v = col.row_f64(row).ok_or_else(|| DatasetError::InvalidInput(format!("row {row} missing")))?;
-            let mut six = [0.0; 6];
-            six.copy_from_slice(&v[3..9]);
-            let r = rotation_from_6d(&six).map_err(|_| DatasetError::NonFinite {
-                path: source.root.join("data"),
-                row,
-                column: format!("{} (degenerate rotation)", import.pose_key),
-            })?;
-            poses.push(pose_from_parts(&r, &nalgebra::Vector3::new(v[0], v[1], v[2])));
-            gripper.push(v[9]);
-        }
+        let (poses, gripper) = pose_rows(source, &import.pose_key, meta.from, meta.to)?;
         let grasp = grasp_from_gripper(&gripper, import.grasp_threshold)?;
         let chunks = robot_chunks(&poses, &grasp, None, &cfg.space, &cfg.chunk).map_err(|err| with_episode(err, e))?;
         if chunks.is_empty() {
@@ -512,7 +530,11 @@ pub fn import_robot(source: &LeRobotDataset, import: &RobotImportConfig, cfg: &B
         }
         acc.push_chunks(&chunks)?;
         let cameras = vec![Pose::identity(); poses.len()];
-        let mut cols = episode_columns(&chunks, &poses, &cameras, &cfg.space);
+        let state = match &import.state_key {
+            Some(k) => pose_rows(source, k, meta.from, meta.to)?.0,
+            None => poses.clone(),
+        };
+        let mut cols = episode_columns(&chunks, &state, &cameras, &cfg.space);
         for k in &import.carry {
             if let Some(c) = source.frames.columns.get(k) {
                 cols.insert(k.clone(), slice_column(c, meta.from, &chunks.frames));
@@ -534,6 +556,7 @@ pub fn import_robot(source: &LeRobotDataset, import: &RobotImportConfig, cfg: &B
         "pose_key": import.pose_key,
         "grasp_threshold": import.grasp_threshold,
         "carry": import.carry,
+        "state_key": import.state_key,
     });
     Ok(TrainSet {
         dataset: builder.finish(),

@@ -300,6 +300,11 @@ pub struct PolicyConfig {
     pub variant: Variant,
     /// Flow matching.
     pub flow: FlowConfig,
+    /// Image augmentation applied to every camera image in training *and* at inference (the paper's
+    /// supplementary: test-time augmentation avoids CFM getting stuck at a stationary point); `None`: off.
+    /// Stored with the checkpoint, so inference uses the parameters the policy was trained with.
+    #[serde(default)]
+    pub augment: Option<trihands_dataset::image::Augment>,
 }
 
 impl PolicyConfig {
@@ -326,6 +331,7 @@ impl PolicyConfig {
             execute: 15,
             variant: Variant::Separate,
             flow: FlowConfig::default(),
+            augment: None,
         }
     }
 
@@ -354,6 +360,7 @@ impl PolicyConfig {
             execute: 15,
             variant: Variant::Separate,
             flow: FlowConfig::default(),
+            augment: None,
         }
     }
 

@@ -9,6 +9,7 @@
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use trihands_dataset::image::{Augment, ImageConfig, ImagePipeline};
 use trihands_dataset::lerobot::Column;
 use trihands_dataset::trainset::keys;
 use trihands_dataset::{Normalizer, TrainSet};
@@ -64,6 +65,8 @@ pub struct EmbodimentData {
     pub normalizer: Normalizer,
     /// Samples dropped by the percentile filter.
     pub dropped: usize,
+    /// The training-set row of each sample, ascending (rows the percentile filter dropped are absent).
+    pub rows: Vec<usize>,
 }
 
 fn image_cells<'a>(set: &'a TrainSet, key: &str) -> Result<&'a [trihands_dataset::lerobot::ImageCell]> {
@@ -156,6 +159,7 @@ impl EmbodimentData {
             pad: Vec::new(),
             normalizer,
             dropped: 0,
+            rows: Vec::new(),
         };
         // Drop mode (the dataset's rule): samples with an unpadded step outside [q01, q99] are left out.
         let filter = set.sample_filter_with(&data.normalizer)?;
@@ -188,12 +192,79 @@ impl EmbodimentData {
                 let cell = cells.get(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no wrist image")))?;
                 decode_chw(&cell.bytes, &format!("wrist row {i}"), ws, buf)?;
             }
+            data.rows.push(i);
             data.len += 1;
         }
         if data.len == 0 {
             return Err(PolicyError::Config(format!("no usable {} samples in the training set", embodiment.name())));
         }
         Ok(data)
+    }
+
+    /// The samples whose training-set row passes `keep` (e.g. the episodes held out for validation).
+    pub fn filter_rows(&self, keep: impl Fn(usize) -> bool) -> Self {
+        let (img, wimg) = (3 * self.image_size * self.image_size, 3 * self.wrist_size * self.wrist_size);
+        let hd = self.horizon * self.action_dim;
+        let mut out = Self {
+            len: 0,
+            ego: Vec::new(),
+            wrist: self.wrist.as_ref().map(|_| Vec::new()),
+            proprio: Vec::new(),
+            actions: Vec::new(),
+            pad: Vec::new(),
+            rows: Vec::new(),
+            ..self.clone_meta()
+        };
+        for (i, &row) in self.rows.iter().enumerate().filter(|(_, r)| keep(**r)) {
+            out.ego.extend_from_slice(&self.ego[i * img..(i + 1) * img]);
+            if let (Some(dst), Some(src)) = (out.wrist.as_mut(), self.wrist.as_ref()) {
+                dst.extend_from_slice(&src[i * wimg..(i + 1) * wimg]);
+            }
+            out.proprio.extend_from_slice(&self.proprio[i * self.proprio_dim..(i + 1) * self.proprio_dim]);
+            out.actions.extend_from_slice(&self.actions[i * hd..(i + 1) * hd]);
+            out.pad.extend_from_slice(&self.pad[i * self.horizon..(i + 1) * self.horizon]);
+            out.rows.push(row);
+            out.len += 1;
+        }
+        out
+    }
+
+    /// Everything but the samples.
+    fn clone_meta(&self) -> Self {
+        Self {
+            embodiment: self.embodiment,
+            len: 0,
+            image_size: self.image_size,
+            ego: Vec::new(),
+            wrist_size: self.wrist_size,
+            wrist: None,
+            proprio_dim: self.proprio_dim,
+            proprio: Vec::new(),
+            horizon: self.horizon,
+            action_dim: self.action_dim,
+            actions: Vec::new(),
+            pad: Vec::new(),
+            normalizer: self.normalizer.clone(),
+            dropped: self.dropped,
+            rows: Vec::new(),
+        }
+    }
+
+    /// The sample stored for training-set row `row`, if the percentile filter kept it.
+    pub fn sample_of_row(&self, row: usize) -> Option<usize> {
+        self.rows.binary_search(&row).ok()
+    }
+
+    /// Sample `i`'s chunk exactly as the policy is trained on it: normalised actions (`H·D`, relative
+    /// positions where the source asked for them), its padding flags (1 = real step) and its normalised
+    /// proprioception.
+    pub fn sample(&self, i: usize) -> Option<(&[f32], &[f32], &[f32])> {
+        let hd = self.horizon * self.action_dim;
+        Some((
+            self.actions.get(i * hd..(i + 1) * hd)?,
+            self.pad.get(i * self.horizon..(i + 1) * self.horizon)?,
+            self.proprio.get(i * self.proprio_dim..(i + 1) * self.proprio_dim)?,
+        ))
     }
 
     /// A minibatch of the samples `indices`.
@@ -234,6 +305,37 @@ impl EmbodimentData {
     }
 }
 
+/// Applies `augment` (seeded: one draw per image from `seed`, then `seed + 1`, …) to every image of a
+/// batch in place, through the dataset crate's [`ImagePipeline`] — the same pipeline and parameters in
+/// training and at inference.
+pub fn augment_images(images: &mut ImageBatch, augment: &Augment, seed: u64) -> Result<()> {
+    let s = images.size;
+    let plane = s * s;
+    if images.channels != 3 || images.data.len() != images.batch * 3 * plane {
+        return Err(PolicyError::Shape(format!(
+            "cannot augment a batch of {} values as {}×{}×{s}²",
+            images.data.len(),
+            images.batch,
+            images.channels
+        )));
+    }
+    let pipeline = ImagePipeline::new(ImageConfig { size: s as u32, augment: Some(*augment) })?;
+    for (b, sample) in images.data.chunks_exact_mut(3 * plane).enumerate() {
+        let img = image::RgbImage::from_fn(s as u32, s as u32, |x, y| {
+            let i = y as usize * s + x as usize;
+            let px = |c: usize| (sample[c * plane + i] * 255.0).round().clamp(0.0, 255.0) as u8;
+            image::Rgb([px(0), px(1), px(2)])
+        });
+        let out = pipeline.process(&img, Some(seed.wrapping_add(b as u64)))?;
+        for (i, p) in out.pixels().enumerate() {
+            for c in 0..3 {
+                sample[c * plane + i] = f32::from(p[c]) / 255.0;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Minibatches drawn uniformly (with replacement) from decoded training sets.
 #[derive(Clone, Debug)]
 pub struct TrainSetSource {
@@ -241,7 +343,12 @@ pub struct TrainSetSource {
     pub human: Option<EmbodimentData>,
     /// Robot samples.
     pub robot: EmbodimentData,
+    /// Image augmentation of every drawn minibatch (the policy's [`PolicyConfig::augment`]).
+    pub augment: Option<Augment>,
 }
+
+/// Seeds the wrist camera's augmentation apart from the ego camera's.
+pub const WRIST_SEED: u64 = 0x5752_4953_5400_0000;
 
 impl DataSource for TrainSetSource {
     fn sample(&mut self, embodiment: Embodiment, batch: usize, rng: &mut ChaCha8Rng) -> Result<TrainBatch> {
@@ -252,7 +359,15 @@ impl DataSource for TrainSetSource {
             }
         };
         let indices: Vec<usize> = (0..batch).map(|_| rng.random_range(0..data.len)).collect();
-        data.batch(&indices)
+        let mut out = data.batch(&indices)?;
+        if let Some(augment) = &self.augment {
+            let seed: u64 = rng.random();
+            augment_images(&mut out.obs.ego, augment, seed)?;
+            if let Some(w) = out.obs.wrist.as_mut() {
+                augment_images(w, augment, seed ^ WRIST_SEED)?;
+            }
+        }
+        Ok(out)
     }
 }
 
@@ -332,7 +447,7 @@ mod tests {
         let last = &batch.pad[30..];
         assert_eq!(last[0], 1.0);
         assert_eq!(last[29], 0.0);
-        let mut src = TrainSetSource { human: Some(data.clone()), robot: data };
+        let mut src = TrainSetSource { human: Some(data.clone()), robot: data, augment: None };
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         assert_eq!(src.sample(Embodiment::Human, 4, &mut rng).unwrap().obs.batch(), 4);
     }

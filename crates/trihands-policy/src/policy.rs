@@ -62,6 +62,12 @@ impl Policy {
         Self::new(t.model.valid(), t.stats.clone(), &device)
     }
 
+    /// A snapshot of a model being trained (on `training_device`, an autodiff device), e.g. the weights of
+    /// the step a checkpoint rule selected, as an inference policy.
+    pub fn from_training_model(model: &PolicyModel, stats: &PolicyStats, training_device: &Device) -> Self {
+        Self::new(model.valid(), stats.clone(), &training_device.clone().inner())
+    }
+
     /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`].
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
@@ -71,6 +77,20 @@ impl Policy {
             .try_load_file(&wpath)
             .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
         Ok(Self::new(model, stats, device))
+    }
+
+    /// Writes an inference checkpoint (config, statistics and weights; no optimiser state) that
+    /// [`Policy::load`] reads, atomically: a sibling temporary folder renamed into place.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        crate::train::write_checkpoint_dir(dir, |tmp| {
+            crate::train::write_json(&tmp.join(CONFIG_FILE), self.config())?;
+            crate::train::write_json(&tmp.join(STATS_FILE), &self.stats)?;
+            let wpath = tmp.join(WEIGHTS_FILE);
+            self.model
+                .clone()
+                .save_file(&wpath)
+                .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })
+        })
     }
 
     /// The configuration.

@@ -343,34 +343,19 @@ impl Trainer {
     /// Writes config, weights, optimizer state, statistics and history to `dir` atomically
     /// (a sibling temporary folder renamed into place).
     pub fn save_checkpoint(&self, dir: &Path) -> Result<()> {
-        let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        fs::create_dir_all(parent).map_err(|e| PolicyError::io(parent, e))?;
-        let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
-        let tmp = parent.join(format!(".{name}.tmp-{}-{}", std::process::id(), self.step));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
-        }
-        fs::create_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
-        write_json(&tmp.join(CONFIG_FILE), &self.config)?;
-        write_json(&tmp.join(STATS_FILE), &self.stats)?;
-        let state = TrainState { train: self.train.clone(), step: self.step, history: self.history.clone() };
-        write_json(&tmp.join(STATE_FILE), &state)?;
-        let wpath = tmp.join(WEIGHTS_FILE);
-        self.model
-            .clone()
-            .save_file(&wpath)
-            .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
-        let opath = tmp.join(OPTIM_FILE);
-        self.optim.save(&opath).map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })?;
-        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
-        if dir.exists() {
-            fs::rename(dir, &old).map_err(|e| PolicyError::io(dir, e))?;
-        }
-        fs::rename(&tmp, dir).map_err(|e| PolicyError::io(dir, e))?;
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(|e| PolicyError::io(&old, e))?;
-        }
-        Ok(())
+        write_checkpoint_dir(dir, |tmp| {
+            write_json(&tmp.join(CONFIG_FILE), &self.config)?;
+            write_json(&tmp.join(STATS_FILE), &self.stats)?;
+            let state = TrainState { train: self.train.clone(), step: self.step, history: self.history.clone() };
+            write_json(&tmp.join(STATE_FILE), &state)?;
+            let wpath = tmp.join(WEIGHTS_FILE);
+            self.model
+                .clone()
+                .save_file(&wpath)
+                .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
+            let opath = tmp.join(OPTIM_FILE);
+            self.optim.save(&opath).map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })
+        })
     }
 
     /// Restores a trainer from [`Trainer::save_checkpoint`]'s folder.
@@ -451,6 +436,32 @@ pub const WEIGHTS_FILE: &str = "model.bpk";
 /// Optimizer state (burnpack) of a checkpoint.
 pub const OPTIM_FILE: &str = "optim.bpk";
 
+/// Fills a sibling temporary folder with `fill`, then renames it over `dir` (the old folder is moved
+/// aside first and removed after the rename).
+pub(crate) fn write_checkpoint_dir(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    fs::create_dir_all(parent).map_err(|e| PolicyError::io(parent, e))?;
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+    }
+    fs::create_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+    if let Err(e) = fill(&tmp) {
+        let _ = fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    let old = parent.join(format!(".{name}.old-{}", std::process::id()));
+    if dir.exists() {
+        fs::rename(dir, &old).map_err(|e| PolicyError::io(dir, e))?;
+    }
+    fs::rename(&tmp, dir).map_err(|e| PolicyError::io(dir, e))?;
+    if old.exists() {
+        fs::remove_dir_all(&old).map_err(|e| PolicyError::io(&old, e))?;
+    }
+    Ok(())
+}
+
 /// Writes `bytes` to `path` through a temporary file in the same folder.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp: PathBuf = {
@@ -462,7 +473,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     fs::rename(&tmp, path).map_err(|e| PolicyError::io(path, e))
 }
 
-fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
+pub(crate) fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
     let s = serde_json::to_string_pretty(v).map_err(|e| PolicyError::Json { path: path.into(), source: e })?;
     write_atomic(path, s.as_bytes())
 }

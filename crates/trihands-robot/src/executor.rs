@@ -83,6 +83,11 @@ pub struct ExecutorConfig {
     pub disable_after: Duration,
     /// IK settings.
     pub ik: IkConfig,
+    /// Joint-speed rate limiting (libfranka-style): a step whose IK solution needs more than the envelope's
+    /// speed at some joint is scaled, in joint space, to this fraction of the limit, so the arm lags its
+    /// target instead of refusing the chunk; the envelope still checks every waypoint. `None` (default):
+    /// such a step is refused.
+    pub joint_speed_fraction: Option<f64>,
 }
 
 impl Default for ExecutorConfig {
@@ -96,6 +101,7 @@ impl Default for ExecutorConfig {
             hold_after: Duration::from_millis(50),
             disable_after: Duration::from_millis(250),
             ik: IkConfig::default(),
+            joint_speed_fraction: None,
         }
     }
 }
@@ -231,15 +237,20 @@ impl ChunkExecutor {
                     orientation_error_rad: sol.orientation_error_rad,
                 });
             }
-            env.check_joints(step, &sol.q)?;
-            env.check_velocity(step, &q_prev, &sol.q, dt)?;
+            let q = match self.config.joint_speed_fraction {
+                Some(f) => rate_limit(&q_prev, &sol.q, &env.max_joint_speed_rad_s, f * dt),
+                None => sol.q,
+            };
+            env.check_joints(step, &q)?;
+            env.check_velocity(step, &q_prev, &q, dt)?;
             gripper = match s.grasp {
                 Grasp::Open => self.config.gripper_open_m,
                 Grasp::Close => self.config.gripper_closed_m,
                 Grasp::NoOp => gripper,
             };
-            plan.push(Waypoint { q: sol.q, base_from_tcp, gripper_m: gripper });
-            q_prev = sol.q;
+            let base_from_tcp = if q == sol.q { base_from_tcp } else { self.model.base_from_tcp(&q) };
+            plan.push(Waypoint { q, base_from_tcp, gripper_m: gripper });
+            q_prev = q;
             tcp_prev = base_from_tcp;
         }
         Ok(plan)
@@ -322,6 +333,26 @@ impl ChunkExecutor {
         report.timing = LoopTiming::from_lateness(loop_dt, lateness);
         Ok(report)
     }
+}
+
+/// `to`, moved back towards `from` along the joint-space segment so that no joint moves more than
+/// `speed[i]·dt` (all joints scaled by one factor, so the direction is kept).
+fn rate_limit(from: &Joints, to: &Joints, speed: &[f64; crate::kinematics::DOF], dt: f64) -> Joints {
+    let mut a: f64 = 1.0;
+    for i in 0..from.len() {
+        let d = (to[i] - from[i]).abs();
+        if d > speed[i] * dt {
+            a = a.min(speed[i] * dt / d);
+        }
+    }
+    if a >= 1.0 {
+        return *to;
+    }
+    let mut q = *from;
+    for i in 0..q.len() {
+        q[i] += a * (to[i] - from[i]);
+    }
+    q
 }
 
 /// A pose as stored in replay files: translation (m) and unit quaternion (w, x, y, z).
@@ -462,3 +493,19 @@ pub fn demo_base_from_camera() -> Pose {
 
 /// Number of joints, re-exported for callers sizing buffers.
 pub const JOINTS: usize = DOF;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rate_limit_scales_the_whole_joint_step_to_the_fastest_joints_limit() {
+        let speed = [2.0; crate::kinematics::DOF];
+        let from = [0.0; crate::kinematics::DOF];
+        let mut to = [0.01, 0.0, 0.0, 0.0, 0.0, 0.2];
+        assert_eq!(rate_limit(&from, &to, &speed, 0.1), to);
+        to[5] = 0.4;
+        let q = rate_limit(&from, &to, &speed, 0.1);
+        assert!((q[5] - 0.2).abs() < 1e-12 && (q[0] - 0.005).abs() < 1e-12, "{q:?}");
+    }
+}

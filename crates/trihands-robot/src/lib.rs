@@ -45,6 +45,7 @@ pub mod kinematics;
 pub mod protocol;
 pub mod safety;
 pub mod sim;
+pub mod stream;
 
 pub use bus::{CanBus, InMemoryBus, InMemoryEndpoint};
 pub use clock::{Clock, SimClock, SystemClock};
@@ -55,3 +56,4 @@ pub use ik::{IkConfig, IkSolution, solve_tcp};
 pub use kinematics::{ArmModel, DOF, JointLimit, Joints, ZeroConvention};
 pub use protocol::{CanFrame, Command, Feedback, ProtocolError};
 pub use safety::{SafetyEnvelope, SafetyViolation};
+pub use stream::{StreamConfig, clamp_to_workspace, stream_chunk};

@@ -26,7 +26,9 @@
 //!   keypoint, in this order (the model of [`trihands_triangulation::synthetic`]): projection with
 //!   `project_in_image` (outside the image or field of view → missing); with
 //!   [`HumanRigConfig::occlusion_misses`], a keypoint hidden behind anything in the scene (a ray cast with
-//!   [`crate::render::first_hit`] from the camera centre hits something before it) is missing; a random miss
+//!   [`crate::render::first_hit`] from the camera centre hits something before it) is missing — or, with
+//!   [`HumanRigConfig::occluded_noise_px`], reported as a per-view hand-pose estimator (WiLoR and the
+//!   like) reports an occluded joint: always present, with that larger σ and a lower confidence; a random miss
 //!   with `miss_prob`; Gaussian pixel noise of σ = `noise_px`; with `outlier_prob` a gross outlier 50–300 px
 //!   away in a random direction (dropped if it leaves the image: detectors report pixels inside it); a
 //!   confidence drawn from [0.5, 1). Then, per frame and exo camera, with `swap_prob` the detector labels
@@ -95,8 +97,13 @@ pub struct HumanRigConfig {
     pub outlier_prob: f64,
     /// Probability, per frame and exo camera, that the right hand is labelled as the left.
     pub swap_prob: f64,
-    /// Keypoints hidden behind scene objects (tested with [`crate::render::first_hit`]) become misses.
+    /// Keypoints hidden behind scene objects (tested with [`crate::render::first_hit`]) become misses
+    /// (unless `occluded_noise_px` is set).
     pub occlusion_misses: bool,
+    /// Detector-like occluded joints: a hidden keypoint is still reported, with Gaussian noise of this σ
+    /// (full-resolution pixels) and a confidence in [0.1, 0.5), as per-view estimators predict all 21 joints.
+    /// `None`: hidden keypoints are misses (a keypoint detector that only reports what it sees).
+    pub occluded_noise_px: Option<f64>,
     /// The ego images are rendered with the ego camera rescaled by this factor (0 < s ≤ 1; 1/8 → 176²).
     pub ego_render_scale: f64,
     /// Amplitude of the head's sway (m); the gaze wanders twice as far on the table, the roll by
@@ -115,6 +122,7 @@ impl Default for HumanRigConfig {
             outlier_prob: 0.03,
             swap_prob: 0.01,
             occlusion_misses: true,
+            occluded_noise_px: Some(8.0),
             ego_render_scale: 0.125,
             head_sway_m: 0.03,
             seed: 0,
@@ -131,6 +139,7 @@ impl HumanRigConfig {
             outlier_prob: 0.0,
             swap_prob: 0.0,
             occlusion_misses: false,
+            occluded_noise_px: None,
             seed,
             ..Self::default()
         }
@@ -151,6 +160,11 @@ impl HumanRigConfig {
             if !(0.0..=1.0).contains(&p) {
                 return bad(format!("{name} must be in [0, 1], got {p}"));
             }
+        }
+        if let Some(sigma) = self.occluded_noise_px
+            && !(sigma.is_finite() && sigma >= 0.0)
+        {
+            return bad(format!("occluded_noise_px must be finite and ≥ 0, got {sigma}"));
         }
         if !(self.ego_render_scale > 0.0 && self.ego_render_scale <= 1.0) {
             return bad(format!("ego_render_scale must be in (0, 1], got {}", self.ego_render_scale));
@@ -389,8 +403,14 @@ fn detect(
 ) -> Option<Keypoint> {
     let pc = world_from_camera.inverse() * Point3::from(*point_world);
     let pixel = camera.project_in_image(&pc.coords)?;
-    if config.occlusion_misses && occluded(scene, world_from_camera, point_world) {
-        return None;
+    let hidden = config.occlusion_misses && occluded(scene, world_from_camera, point_world);
+    if hidden {
+        let sigma = config.occluded_noise_px?;
+        let dx: f64 = rand_distr::StandardNormal.sample(rng);
+        let dy: f64 = rand_distr::StandardNormal.sample(rng);
+        let pixel = pixel + Vector2::new(dx, dy) * sigma;
+        let confidence = rng.random_range(0.1..0.5);
+        return camera.image_size().contains(&pixel).then_some(Keypoint { pixel, confidence: Some(confidence) });
     }
     if rng.random_bool(config.miss_prob) {
         return None;
@@ -798,6 +818,17 @@ mod tests {
         assert!(seen(&occluded, 1, 0) <= 3, "camera 1 still sees {} keypoints", seen(&occluded, 1, 0));
         // The ego camera is not behind the cube.
         assert_eq!(seen(&occluded, 0, 0), NUM_KEYPOINTS);
+        // A detector-like estimator reports the hidden joints too, with lower confidence and larger error.
+        let estimator = HumanRigConfig { occluded_noise_px: Some(8.0), ..config };
+        let all = record_human_demo(&model(), &scenes, &trajectory(n), &estimator).unwrap();
+        assert_eq!(seen(&all, 1, 0), NUM_KEYPOINTS);
+        let cam = &all.take.frames[0].hands[0].as_ref().unwrap()[1];
+        let low = cam.iter().flatten().filter(|k| k.confidence.is_some_and(|c| c < 0.5)).count();
+        assert!(low >= NUM_KEYPOINTS - 3, "{low} low-confidence keypoints");
+        let clean = &clear.take.frames[0].hands[0].as_ref().unwrap()[1];
+        let err: f64 =
+            cam.iter().zip(clean).filter_map(|(a, b)| Some((a.as_ref()?.pixel - b.as_ref()?.pixel).norm())).sum();
+        assert!(err > 0.0);
     }
 
     #[test]

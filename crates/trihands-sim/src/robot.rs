@@ -21,7 +21,7 @@ use trihands_robot::clock::SimClock;
 use trihands_robot::sim::{LockstepArm, SimConfig, SimulatedPiper};
 use trihands_robot::{
     ActionChunk, ActionStep, ArmModel, ChunkExecutor, DriverConfig, ExecutorConfig, Grasp, IkConfig, Joints,
-    PiperDriver, SafetyEnvelope, ZeroConvention, solve_tcp,
+    PiperDriver, SafetyEnvelope, StreamConfig, ZeroConvention, clamp_to_workspace, solve_tcp, stream_chunk,
 };
 
 use crate::motion::{MotionStyle, ROBOT_TILT_RAD, ToolTrajectory, top_down};
@@ -140,9 +140,12 @@ impl RobotRig {
         // Closed loop, IK is warm-started from the previous step without random restarts: a target just
         // outside the reachable set then lands on the nearest reachable pose instead of jumping to another
         // arm configuration (which the joint-speed check would refuse anyway).
+        // A step that needs more than a joint's speed limit is slowed to 90 % of it in joint space
+        // (rate limiting, as deployed arms do) instead of refusing the chunk.
         let executor = ExecutorConfig {
             execute_steps: 15,
             ik: IkConfig { restarts: 0, ..IkConfig::default() },
+            joint_speed_fraction: Some(0.9),
             ..ExecutorConfig::default()
         };
         Ok(Self {
@@ -308,21 +311,11 @@ pub struct EpisodeConfig {
     /// How many refused chunks an episode survives: a refused chunk sends nothing, the arm holds, one step
     /// passes and the controller is asked again. 0 ends the episode at the first refusal.
     pub max_refusals: usize,
-    /// Blend the first `blend_steps` poses of every chunk from the measured TCP (step k moves a fraction
-    /// (k+1)/(blend_steps+1) of the way from the measured pose to the predicted one, slerp for rotations),
-    /// so that a chunk whose start is a few centimetres off does not jump. A deployment-side filter, not part
-    /// of the policy; the safety envelope still checks every blended step. 0: execute as predicted.
-    pub blend_steps: usize,
-}
-
-/// Applies [`EpisodeConfig::blend_steps`] to a chunk.
-pub fn blend_from(camera_from_tcp: &Pose, steps: &mut [ActionStep], blend_steps: usize) {
-    for (k, s) in steps.iter_mut().take(blend_steps).enumerate() {
-        let a = (k + 1) as f64 / (blend_steps + 1) as f64;
-        let t = camera_from_tcp.translation.vector.lerp(&s.camera_from_tcp.translation.vector, a);
-        let q = camera_from_tcp.rotation.slerp(&s.camera_from_tcp.rotation, a);
-        s.camera_from_tcp = Pose::from_parts(Translation3::from(t), q);
-    }
+    /// Stream every chunk from the last command ([`trihands_robot::stream`]: positions moved into the
+    /// workspace box, optional blending, then a per-step rate limit), so that a chunk whose start is a centimetre or two off is caught up instead of
+    /// refused. A deployment-side filter, not part of the policy; the safety envelope still checks every
+    /// streamed step. `None`: execute the chunk as given (the scripted expert's recordings).
+    pub stream: Option<StreamConfig>,
 }
 
 /// One recorded frame: what was observed, and what was then commanded.
@@ -405,8 +398,18 @@ pub fn run_episode(
         if first.is_none() {
             first = Some(obs.clone());
         }
-        let Some(mut chunk) = controller.act(&obs)? else { break };
-        blend_from(&obs.camera_from_tcp, &mut chunk, config.blend_steps);
+        let Some(chunk) = controller.act(&obs)? else { break };
+        let chunk = match &config.stream {
+            Some(stream) => {
+                let mut chunk = chunk;
+                clamp_to_workspace(&mut chunk, &rig.world_from_ego, &rig.envelope);
+                let start = driver
+                    .last_command()
+                    .map_or(obs.camera_from_tcp, |(q, _)| rig.world_from_ego.inverse() * rig.model.base_from_tcp(&q));
+                stream_chunk(&start, &chunk, stream)?
+            }
+            None => chunk,
+        };
         let mut obs = Some(obs);
         for s in chunk.iter().take(config.execute_steps.max(1)) {
             if step >= config.max_steps {
@@ -544,7 +547,7 @@ mod tests {
                 record: true,
                 stop_on_success: false,
                 max_refusals: 0,
-                blend_steps: 0,
+                stream: None,
             };
             let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
             assert_eq!(out.reason, None, "{task:?} after {} steps", out.steps);
@@ -565,7 +568,7 @@ mod tests {
             record: true,
             stop_on_success: false,
             max_refusals: 0,
-            blend_steps: 0,
+            stream: None,
         };
         let out = run_episode(&rig, spec, &mut expert, &cfg).unwrap();
         let dir = tempfile::tempdir().unwrap();
@@ -579,19 +582,33 @@ mod tests {
         }
     }
 
+    /// The expert's own success on each split, through the evaluation path (15 of 30 steps per chunk,
+    /// streamed): what a policy is measured against.
     #[test]
-    fn blending_starts_at_the_measured_pose_and_ends_at_the_prediction() {
-        let here = Pose::translation(0.0, 0.0, 0.5);
-        let there =
-            Pose::from_parts(Translation3::new(0.04, 0.0, 0.5), UnitQuaternion::from_euler_angles(0.2, 0.0, 0.0));
-        let mut steps = vec![ActionStep { camera_from_tcp: there, grasp: Grasp::Open }; 6];
-        blend_from(&here, &mut steps, 3);
-        let x: Vec<f64> = steps.iter().map(|s| s.camera_from_tcp.translation.vector.x).collect();
-        for (got, want) in x.iter().zip([0.01, 0.02, 0.03, 0.04, 0.04, 0.04]) {
-            assert!((got - want).abs() < 1e-12);
+    fn expert_success_on_each_split_through_the_streamed_path() {
+        let rig = RobotRig::new(&RigConfig::default()).unwrap();
+        let cfg = EpisodeConfig {
+            max_steps: 400,
+            execute_steps: 15,
+            record: false,
+            stop_on_success: true,
+            max_refusals: 0,
+            stream: Some(StreamConfig::default()),
+        };
+        for split in [Split::Train, Split::Test] {
+            for task in TaskKind::ALL {
+                let seeds = 0..6u64;
+                let mut ok = 0;
+                for seed in seeds.clone() {
+                    let mut expert = ScriptedExpert::new(MotionStyle::robot_expert(), 30);
+                    let out = run_episode(&rig, EnvSpec { task, split, seed: 500 + seed }, &mut expert, &cfg).unwrap();
+                    assert_eq!(out.refusals, 0, "{task:?} {split:?} {seed}: {:?}", out.reason);
+                    ok += usize::from(out.success);
+                }
+                println!("expert {task:?} {split:?}: {ok}/{}", seeds.count());
+                assert_eq!(ok, 6, "{task:?} {split:?}");
+            }
         }
-        assert!((steps[0].camera_from_tcp.rotation.angle() - 0.05).abs() < 1e-9);
-        assert_eq!(steps[5].camera_from_tcp, there);
     }
 
     #[test]
@@ -614,7 +631,7 @@ mod tests {
             record: false,
             stop_on_success: true,
             max_refusals: 0,
-            blend_steps: 0,
+            stream: None,
         };
         let out = run_episode(&rig, spec, &mut Wild, &cfg).unwrap();
         assert!(!out.success);

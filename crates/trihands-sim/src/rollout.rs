@@ -28,7 +28,7 @@ pub struct RolloutRecord {
     pub task: String,
     /// The environment split: `"train"` (environments seen in the robot data) or `"test"` (unseen).
     pub environment: String,
-    /// Episode index, unique per (policy, environment, task).
+    /// Episode index, unique per (policy, training seed, environment, task).
     pub episode: u64,
     /// The seed that drew the episode's scene and variation.
     pub seed: u64,
@@ -39,6 +39,10 @@ pub struct RolloutRecord {
     /// Why the episode ended (e.g. `"timeout"`, `"dropped"`), if recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// The training seed of the evaluated policy, when its arm was trained with several (records of one
+    /// arm and different seeds are pooled in the tables and paired in experiments).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_seed: Option<u64>,
 }
 
 /// Reads a JSON Lines rollout log; a malformed line is a [`SimError::Parse`] naming the file and the line.
@@ -200,10 +204,10 @@ impl SuccessTable {
         }
         let mut seen = BTreeSet::new();
         for r in records {
-            if !seen.insert((r.policy.as_str(), r.environment.as_str(), r.task.as_str(), r.episode)) {
+            if !seen.insert((r.policy.as_str(), r.train_seed, r.environment.as_str(), r.task.as_str(), r.episode)) {
                 return Err(SimError::InvalidConfig(format!(
-                    "episode {} of policy `{}`, task `{}`, environment `{}` appears twice",
-                    r.episode, r.policy, r.task, r.environment
+                    "episode {} of policy `{}` (training seed {:?}), task `{}`, environment `{}` appears twice",
+                    r.episode, r.policy, r.train_seed, r.task, r.environment
                 )));
             }
         }
@@ -353,6 +357,7 @@ mod tests {
             success,
             steps: if success { 120 } else { 300 },
             reason: (!success).then(|| "timeout".to_owned()),
+            train_seed: None,
         }
     }
 

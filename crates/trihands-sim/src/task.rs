@@ -72,6 +72,10 @@ pub enum Split {
     Train,
     /// Unseen environments (other object colours, tablecloths and distractors).
     Test,
+    /// Where the human demonstrations happen: a broader palette (five object colours, four tablecloths,
+    /// checker or stripe textures) disjoint from both the training and the test palettes, as everyday
+    /// human video comes from kitchens unrelated to the robot's test scenes.
+    Human,
 }
 
 impl Split {
@@ -80,6 +84,7 @@ impl Split {
         match self {
             Split::Train => "train",
             Split::Test => "test",
+            Split::Human => "human",
         }
     }
 }
@@ -95,6 +100,14 @@ pub struct EnvSpec {
     pub seed: u64,
 }
 
+const HUMAN_OBJECT_COLOURS: [Rgb8; 5] =
+    [[30, 170, 170], [210, 90, 140], [130, 130, 40], [110, 60, 30], [235, 235, 235]];
+const HUMAN_CLOTHS: [(Rgb8, Rgb8); 4] = [
+    ([240, 240, 225], [200, 200, 185]),
+    ([180, 160, 200], [130, 110, 150]),
+    ([200, 225, 235], [150, 175, 190]),
+    ([120, 120, 120], [80, 80, 80]),
+];
 const TRAIN_OBJECT_COLOURS: [Rgb8; 3] = [[200, 40, 40], [40, 90, 200], [40, 160, 70]];
 const TEST_OBJECT_COLOURS: [Rgb8; 3] = [[230, 200, 30], [150, 60, 180], [240, 130, 30]];
 const TRAIN_CLOTHS: [(Rgb8, Rgb8); 3] =
@@ -133,15 +146,22 @@ impl TaskWorld {
     /// Draws the environment of `spec`.
     pub fn new(spec: EnvSpec) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0x5eed_7a5c_0000_0000 ^ ((spec.task as u64) << 8));
-        let (colours, cloths) = match spec.split {
-            Split::Train => (TRAIN_OBJECT_COLOURS, TRAIN_CLOTHS),
-            Split::Test => (TEST_OBJECT_COLOURS, TEST_CLOTHS),
+        let (colours, cloths): (&[Rgb8], &[(Rgb8, Rgb8)]) = match spec.split {
+            Split::Train => (&TRAIN_OBJECT_COLOURS, &TRAIN_CLOTHS),
+            Split::Test => (&TEST_OBJECT_COLOURS, &TEST_CLOTHS),
+            Split::Human => (&HUMAN_OBJECT_COLOURS, &HUMAN_CLOTHS),
         };
         let colour = colours[rng.random_range(0..colours.len())];
         let (cloth_a, cloth_b) = cloths[rng.random_range(0..cloths.len())];
-        let cloth_texture = match spec.split {
-            Split::Train => Texture::Checker { tile_m: rng.random_range(0.04..0.07), other: cloth_b },
-            Split::Test => Texture::Stripes { period_m: rng.random_range(0.03..0.06), other: cloth_b },
+        let checker = match spec.split {
+            Split::Train => true,
+            Split::Test => false,
+            Split::Human => rng.random_bool(0.5),
+        };
+        let cloth_texture = if checker {
+            Texture::Checker { tile_m: rng.random_range(0.04..0.07), other: cloth_b }
+        } else {
+            Texture::Stripes { period_m: rng.random_range(0.03..0.06), other: cloth_b }
         };
         let table = Table {
             half_extent_m: [0.45, 0.6],
@@ -398,6 +418,20 @@ mod tests {
         assert!(w.success());
         w.step(&up, 0.0);
         assert!(!w.holding() && !w.success());
+    }
+
+    #[test]
+    fn human_palette_is_disjoint_from_train_and_test() {
+        for c in HUMAN_OBJECT_COLOURS {
+            assert!(!TRAIN_OBJECT_COLOURS.contains(&c) && !TEST_OBJECT_COLOURS.contains(&c));
+        }
+        for c in HUMAN_CLOTHS {
+            assert!(!TRAIN_CLOTHS.contains(&c) && !TEST_CLOTHS.contains(&c));
+        }
+        for seed in 0..10 {
+            let w = TaskWorld::new(EnvSpec { task: TaskKind::Pull, split: Split::Human, seed });
+            assert!(HUMAN_OBJECT_COLOURS.contains(&w.scene.body(BOX).unwrap().material.colour));
+        }
     }
 
     #[test]

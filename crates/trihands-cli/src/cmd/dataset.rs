@@ -143,6 +143,10 @@ enum DatasetCommand {
         /// decoded to PNG frames (lerobot's timestamp rule, 1e-4 s tolerance).
         #[arg(long)]
         carry: Vec<String>,
+        /// Feature with the measured TCP pose (same layout as --pose-key), stored as the proprioceptive
+        /// state; default: the commanded pose at t.
+        #[arg(long)]
+        state_key: Option<String>,
         #[command(flatten)]
         opts: BuildOpts,
     },
@@ -259,7 +263,7 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             pb.finish_and_clear();
             println!("{}: {} episodes, {} samples", out.display(), set.dataset.episodes.len(), set.len());
         }
-        DatasetCommand::ImportRobot { input, out, pose_key, grasp_threshold, carry, opts } => {
+        DatasetCommand::ImportRobot { input, out, pose_key, grasp_threshold, carry, state_key, opts } => {
             let pb = progress(3, "import-robot");
             let mut src = LeRobotDataset::open(input)?;
             // Carried video features are decoded into image columns (needs trihands-dataset's `video` feature).
@@ -275,6 +279,7 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
                 pose_key: pose_key.clone(),
                 grasp_threshold: *grasp_threshold,
                 carry: carry.clone(),
+                state_key: state_key.clone(),
             };
             let set = import_robot(&src, &import, &cfg)?;
             pb.inc(1);

@@ -36,9 +36,12 @@ pub struct DemoArgs {
     /// them (0: execute chunks as predicted; the safety envelope still checks every step).
     #[arg(long, default_value_t = 0)]
     pub blend_steps: usize,
+    /// Training seeds per arm (every seed is evaluated on the same episodes; the table pools them).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=16))]
+    pub seeds: u64,
     /// Override the number of optimisation steps per policy.
-    #[arg(long)]
-    pub train_steps: Option<usize>,
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub train_steps: Option<u64>,
     /// Your own MANO right-hand model (`MANO_RIGHT.pkl` or `.npz`) instead of the bundled synthetic one.
     #[arg(long)]
     pub mano: Option<PathBuf>,
@@ -51,7 +54,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let start = Instant::now();
     let mut scale = world::Scale::new(args.quick);
     if let Some(steps) = args.train_steps {
-        scale.train_steps = steps.max(1);
+        scale.train_steps = steps as usize;
     }
     writeln!(
         report,
@@ -64,6 +67,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let mut state = DemoState { world: world::World::new(scale)?, table: None };
     state.world.zero_noise = args.zero_noise;
     state.world.blend_steps = args.blend_steps;
+    state.world.seeds = args.seeds as usize;
     let all: [(&str, &str, StageFn); 5] = [
         ("geometry", "geometry: fisheye → extent-matched pinhole", geometry_stage),
         ("robot", "robot: scripted expert demonstrations on the simulated CAN arm → LeRobot v3.0", robot_stage),
@@ -162,6 +166,24 @@ fn conclusion(table: &SuccessTable) -> String {
             b.upper * 100.0,
         ));
     }
+    // The convergence check (issue 14, rung c): robot-only on new seeds of the training environments.
+    let train_rate = table
+        .splits
+        .iter()
+        .filter(|s| s.environment == "train")
+        .flat_map(|s| &s.rows)
+        .find(|r| r.policy == "robot-only")
+        .map(|r| r.mean.pooled_clopper_pearson.estimate);
+    if let Some(rate) = train_rate
+        && rate < 0.8
+    {
+        out.push_str(&format!(
+            "
+**Convergence check not passed:** robot-only succeeds in {:.0}% of training-environment episodes \
+             (the bar is 80%), so the unseen-environment rows do not measure transfer yet.\n",
+            rate * 100.0
+        ));
+    }
     let any_success = table.splits.iter().flat_map(|s| &s.rows).any(|r| r.mean.pooled_successes > 0);
     if !any_success {
         out.push_str(
@@ -179,7 +201,7 @@ fn conclusion(table: &SuccessTable) -> String {
 }
 
 /// The synthetic MANO model (MANO's layout, made-up values) bundled for the demo; users pass their own.
-const SYNTHETIC_MANO_NPZ: &[u8] = include_bytes!("../../../../fixtures/mano/synthetic_mano_right.npz");
+pub const SYNTHETIC_MANO_NPZ: &[u8] = include_bytes!("../../../../fixtures/mano/synthetic_mano_right.npz");
 
 /// The Aria RGB camera of the MPS sample at 1408² (cameras.md §4.1), the human's head-mounted fisheye.
 pub fn aria_rgb_1408() -> Result<Fisheye624> {

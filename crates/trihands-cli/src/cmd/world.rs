@@ -21,9 +21,12 @@ use trihands_geometry::{CameraModel, Pose};
 use trihands_mano::ik::initial_guess;
 use trihands_mano::{IkOptions, IkSolver, IkTarget, KeypointOrder, ManoModel, tool};
 use trihands_policy::batch::{ImageBatch, Observation};
-use trihands_policy::data::{EmbodimentData, SourceConfig, TrainSetSource, proprio_vector, to_absolute};
+use trihands_policy::data::{
+    EmbodimentData, SourceConfig, TrainSetSource, WRIST_SEED, augment_images, proprio_vector, to_absolute,
+};
 use trihands_policy::train::StepLog;
 use trihands_policy::{Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer};
+use trihands_robot::StreamConfig;
 use trihands_sim::human::{HumanRigConfig, record_human_demo};
 use trihands_sim::motion::{MotionStyle, top_down};
 use trihands_sim::robot::{
@@ -51,6 +54,10 @@ pub struct Scale {
     pub eval_train: usize,
     /// Episode length limit (30 Hz steps).
     pub max_steps: usize,
+    /// Robot demonstrations per task held out for validation (checkpoint selection).
+    pub val_demos: usize,
+    /// Validate (and keep the best checkpoint) every this many steps.
+    pub val_every: usize,
 }
 
 impl Scale {
@@ -65,16 +72,20 @@ impl Scale {
                 eval_test: 3,
                 eval_train: 2,
                 max_steps: 150,
+                val_demos: 1,
+                val_every: 60,
             }
         } else {
             Self {
                 robot_demos: 16,
                 human_demos: 16,
-                train_steps: 2500,
+                train_steps: 4000,
                 batch: 16,
                 eval_test: 20,
                 eval_train: 10,
                 max_steps: 240,
+                val_demos: 2,
+                val_every: 250,
             }
         }
     }
@@ -86,11 +97,12 @@ const ROBOT_SEED: u64 = 0;
 const HUMAN_SEED: u64 = 10_000;
 const EVAL_TEST_SEED: u64 = 50_000;
 const EVAL_TRAIN_SEED: u64 = 90_000;
+const VAL_SEED: u64 = 1_000;
 const FPS: u32 = 30;
-/// Chunk positions relative to the current position (see `SourceConfig::relative_positions`). Off: the
-/// paper's absolute camera-frame positions. Tried on: the small policy's first-step error stayed at
-/// 20–27 mm either way, so the absolute form is kept.
-const RELATIVE_POSITIONS: bool = false;
+/// Chunk positions relative to the current (measured) position (see `SourceConfig::relative_positions`;
+/// openpi's delta actions), so a chunk starts where the arm is; off: the paper's absolute camera-frame
+/// positions. Rotations and grasps stay absolute.
+const RELATIVE_POSITIONS: bool = true;
 /// Refused chunks an evaluation episode survives (the arm holds one step and the policy is asked again).
 const MAX_REFUSALS: usize = 10;
 
@@ -105,6 +117,8 @@ pub fn demo_policy_config() -> PolicyConfig {
     c.human.proprio_dim = 10;
     c.robot.action_dim = 10;
     c.robot.proprio_dim = 10;
+    // Augmentation stays off: at 32² a random crop moves the 2-px cube by centimetres (see ARCHITECTURE).
+    c.augment = None;
     c
 }
 
@@ -138,13 +152,17 @@ pub struct World {
     /// Human training set.
     pub human_set: Option<TrainSet>,
     /// Trained policies by arm name.
-    pub policies: Vec<(String, Policy, Vec<StepLog>)>,
+    pub policies: Vec<TrainedPolicy>,
+    /// Training seeds per arm (`trihands demo --seeds K`).
+    pub seeds: usize,
     /// Robot action normaliser (to decode predictions).
     pub robot_normalizer: Option<Normalizer>,
     /// Sample chunks from zero noise (the flow's deterministic sample) instead of seeded noise.
     pub zero_noise: bool,
-    /// Blend the first steps of each chunk from the measured pose (see `EpisodeConfig::blend_steps`).
+    /// Blend the first steps of each chunk from the measured pose (see `StreamConfig::blend_steps`).
     pub blend_steps: usize,
+    /// The robot demonstrations, in LeRobot episode order.
+    pub demo_episodes: Vec<DemoEpisode>,
 }
 
 impl World {
@@ -156,9 +174,11 @@ impl World {
             robot_set: None,
             human_set: None,
             policies: Vec::new(),
+            seeds: 1,
             robot_normalizer: None,
             zero_noise: false,
             blend_steps: 0,
+            demo_episodes: Vec::new(),
         })
     }
 }
@@ -181,28 +201,32 @@ fn build_config() -> BuildConfig {
 pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
     let dir = out.join("robot");
     std::fs::create_dir_all(&dir)?;
-    let specs: Vec<EnvSpec> = TaskKind::ALL
-        .iter()
-        .flat_map(|&task| {
-            (0..w.scale.robot_demos).map(move |i| EnvSpec { task, split: Split::Train, seed: ROBOT_SEED + i as u64 })
-        })
-        .collect();
-    let pb = bar(specs.len(), "robot demos");
+    let mut episodes: Vec<DemoEpisode> = Vec::new();
+    for task in TaskKind::ALL {
+        for i in 0..w.scale.robot_demos {
+            let spec = EnvSpec { task, split: Split::Train, seed: ROBOT_SEED + i as u64 };
+            episodes.push(DemoEpisode { spec, validation: false });
+        }
+        for i in 0..w.scale.val_demos {
+            let spec = EnvSpec { task, split: Split::Train, seed: VAL_SEED + i as u64 };
+            episodes.push(DemoEpisode { spec, validation: true });
+        }
+    }
+    let pb = bar(episodes.len(), "robot demos");
     let mut outcomes = Vec::new();
-    for spec in &specs {
-        let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xdead);
-        let mut expert = ScriptedExpert::new(MotionStyle::robot_jittered(&mut rng), 30);
+    for ep in &episodes {
+        let mut expert = ScriptedExpert::new(expert_style(&ep.spec), 30);
         let cfg = EpisodeConfig {
             max_steps: 600,
             execute_steps: 1,
             record: true,
             stop_on_success: false,
             max_refusals: 0,
-            blend_steps: 0,
+            stream: None,
         };
-        let outcome = run_episode(&w.rig, *spec, &mut expert, &cfg)?;
+        let outcome = run_episode(&w.rig, ep.spec, &mut expert, &cfg)?;
         if !outcome.success {
-            bail!("the scripted expert failed {spec:?}: {:?}", outcome.reason);
+            bail!("the scripted expert failed {:?}: {:?}", ep.spec, outcome.reason);
         }
         outcomes.push(outcome);
         pb.inc(1);
@@ -214,6 +238,7 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
         std::fs::remove_dir_all(&lerobot_dir)?;
     }
     let ds = write_demonstrations(&outcomes, FPS, &lerobot_dir)?;
+    write_json(&dir.join(EPISODES_FILE), &episodes)?;
     if let Some(first) = outcomes.first().and_then(|o| o.frames.first()) {
         save_png(&trihands_sim::overlay::upscale_nearest(&first.observation.ego, 8)?, &dir.join("example_ego.png"))?;
         save_png(
@@ -225,6 +250,8 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
         &ds,
         &RobotImportConfig {
             carry: vec![keys::EGO.into(), keys::WRIST.into(), keys::GRIPPER.into()],
+            // Proprioception is the measured pose, as on the arm (the commanded one leads it by a step).
+            state_key: Some(keys::STATE.into()),
             ..RobotImportConfig::default()
         },
         &build_config(),
@@ -232,15 +259,37 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
     replace_dir(&out.join("datasets/robot"), |p| Ok(set.write(p)?))?;
     let n = set.len();
     w.robot_set = Some(set);
+    w.demo_episodes = episodes;
     Ok(format!(
-        "{} expert demonstrations ({} per task, training environments), {frames} frames, all successful, executed \
-         through IK, the safety envelope and the Piper CAN protocol on the simulated arm; LeRobot v3.0 at \
-         `robot/demos` ({} episodes), imported into the robot training set `datasets/robot` ({n} chunks).  \n\
+        "{} expert demonstrations ({} per task for training and {} per task held out for validation, all in \
+         training environments), {frames} frames, all successful, executed through IK, the safety envelope and \
+         the Piper CAN protocol on the simulated arm; LeRobot v3.0 at `robot/demos` ({} episodes; \
+         `robot/{EPISODES_FILE}` names each one's environment and role), imported into the robot training set \
+         `datasets/robot` ({n} chunks; proprioception = the measured pose).  \n\
          Example views: `robot/example_ego.png`, `robot/example_wrist.png`.\n",
-        specs.len(),
+        w.demo_episodes.len(),
         w.scale.robot_demos,
+        w.scale.val_demos,
         ds.episodes.len(),
     ))
+}
+
+/// One recorded robot demonstration: its environment, and whether it is held out for validation.
+#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
+pub struct DemoEpisode {
+    /// The environment (the expert's motion style is drawn from its seed, see [`expert_style`]).
+    pub spec: EnvSpec,
+    /// Held out from training; its chunks give the validation loss that selects the checkpoint.
+    pub validation: bool,
+}
+
+/// The demonstrations' episode list, in LeRobot episode order.
+pub const EPISODES_FILE: &str = "episodes.json";
+
+/// The scripted expert's motion style for an environment (a mild, seeded perturbation).
+pub fn expert_style(spec: &EnvSpec) -> MotionStyle {
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xdead);
+    MotionStyle::robot_jittered(&mut rng)
 }
 
 fn replace_dir(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
@@ -295,7 +344,7 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
     let specs: Vec<EnvSpec> = TaskKind::ALL
         .iter()
         .flat_map(|&task| {
-            (0..w.scale.human_demos).map(move |i| EnvSpec { task, split: Split::Test, seed: HUMAN_SEED + i as u64 })
+            (0..w.scale.human_demos).map(move |i| EnvSpec { task, split: Split::Human, seed: HUMAN_SEED + i as u64 })
         })
         .collect();
     let pb = bar(specs.len(), "human demos");
@@ -433,8 +482,9 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
     let z_h = (Vector3::new(0.3, 0.0, 0.0) - w.rig.world_from_ego.translation.vector).norm();
     let z_r = extent::extent_matched_depth(z_h, &matched, &w.rig.ego, Axis::Vertical);
     let msg = format!(
-        "{} human demonstrations ({} per task) in environments of the test palette (everyday human video covers \
-         the world; the robot data does not), with random speed, curvature, approach side, pauses and wrist tilt; \
+        "{} human demonstrations ({} per task) in environments of their own palette (object colours, \
+         tablecloths and textures disjoint from both the robot's training and test environments, as everyday human \
+         video comes from unrelated kitchens), with random speed, curvature, approach side, pauses and wrist tilt; \
          {} frames seen by the Aria-like ego fisheye on a moving head and 4 exo cameras, 2-D keypoints with 1 px \
          noise, misses, outliers, swaps and occlusions.  \n\
          Triangulation: {} right-hand frames, MPJPE {:.2} mm (mean over demos). MANO fit: mean keypoint error \
@@ -461,21 +511,219 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
     Ok(msg)
 }
 
-/// Stage: cotraining and robot-only training of the small flow-matching policy.
-pub fn train_stage(out: &Path, w: &mut World) -> Result<String> {
-    let config = demo_policy_config();
-    // Run on its own, the stage reads the training sets the earlier stages wrote.
-    if w.robot_set.is_none() {
-        w.robot_set = Some(TrainSet::open(&out.join("datasets/robot")).context("run the robot stage first")?);
+/// The demo's optimisation settings. Both learning rates are the same: the demo's vision tower starts
+/// from random weights, so SigLIP's fine-tuning rate (3e-5, for a pretrained tower) would leave it
+/// nearly untrained (`policy.md` §7).
+pub fn demo_train_config(scale: &Scale, cotrain: bool, seed: u64) -> TrainConfig {
+    let lr = DEMO_LR;
+    TrainConfig {
+        steps: scale.train_steps,
+        batch_size: scale.batch,
+        lr_vision: lr,
+        lr_rest: lr,
+        warmup_steps: (scale.train_steps / 20).max(1),
+        cotrain,
+        seed,
+        ..TrainConfig::default()
     }
-    if w.human_set.is_none() {
-        w.human_set = Some(TrainSet::open(&out.join("datasets/human")).context("run the human stage first")?);
+}
+
+/// Peak learning rate of the demo's policies.
+const DEMO_LR: f64 = 1e-3;
+
+/// A trained policy of one arm and seed.
+pub struct TrainedPolicy {
+    /// Arm name.
+    pub arm: String,
+    /// Training seed.
+    pub seed: u64,
+    /// The policy (selected weights).
+    pub policy: Policy,
+    /// Per-step log (empty when loaded from disk).
+    pub history: Vec<StepLog>,
+}
+
+/// The first training seed; seed `k` of an arm is `FIRST_TRAIN_SEED + k`.
+pub const FIRST_TRAIN_SEED: u64 = 7;
+
+/// Checkpoint folder name of an arm's seed (`<arm>` with one seed, `<arm>-seed<s>` with several).
+pub fn checkpoint_name(arm: &str, seed: u64, seeds: usize) -> String {
+    if seeds <= 1 { arm.to_string() } else { format!("{arm}-seed{seed}") }
+}
+
+/// The two arms every comparison trains: name and whether it cotrains on human data.
+pub const ARMS: [(&str, bool); 2] = [("cotrained", true), ("robot-only", false)];
+
+/// What one training run produced.
+pub struct TrainedArm {
+    /// The policy at the selected step.
+    pub policy: Policy,
+    /// Per-step log.
+    pub history: Vec<StepLog>,
+    /// `(step, validation loss)` at every validation.
+    pub validation: Vec<(usize, f64)>,
+    /// The step whose weights were kept (lowest validation loss).
+    pub selected_step: usize,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+/// Trains one arm for `train.steps` steps, validating every `val_every` steps and at the end, and keeps
+/// the weights with the lowest validation loss on the held-out robot episodes (the same rule for every
+/// arm; ties keep the earlier step).
+pub fn train_arm(
+    config: &PolicyConfig,
+    train: TrainConfig,
+    mut source: TrainSetSource,
+    val_batches: &[trihands_policy::batch::TrainBatch],
+    val_every: usize,
+    pb: &ProgressBar,
+) -> Result<TrainedArm> {
+    let device = trihands_policy::device::parse_device("flex")?;
+    let steps = train.steps;
+    let mut trainer = Trainer::new(config.clone(), train, PolicyStats::identity(config), &device)?;
+    let t = Instant::now();
+    let mut validation = Vec::new();
+    let mut best: Option<(f64, usize, trihands_policy::model::PolicyModel)> = None;
+    for s in 0..steps {
+        trainer.step(&mut source)?;
+        pb.inc(1);
+        let done = s + 1;
+        if !val_batches.is_empty() && (done % val_every.max(1) == 0 || done == steps) {
+            let loss = trainer.validate(val_batches, VAL_NOISE_SEED)?;
+            validation.push((done, loss));
+            if best.as_ref().is_none_or(|(b, _, _)| loss < *b) {
+                best = Some((loss, done, trainer.model.clone()));
+            }
+        }
     }
-    let robot_set = w.robot_set.as_ref().context("no robot training set")?;
-    let human_set = w.human_set.as_ref().context("no human training set")?;
-    let robot = EmbodimentData::from_trainset(robot_set, Embodiment::Robot, &robot_source(), &config)?;
-    let human = EmbodimentData::from_trainset(
-        human_set,
+    pb.finish_and_clear();
+    let seconds = t.elapsed().as_secs_f64();
+    let (selected_step, model) = match best {
+        Some((_, step, model)) => (step, model),
+        None => (steps, trainer.model.clone()),
+    };
+    let policy = Policy::from_training_model(&model, &trainer.stats, trainer.device());
+    Ok(TrainedArm { policy, history: trainer.history.clone(), validation, selected_step, seconds })
+}
+
+/// Every arm with `seeds` training seeds.
+pub fn arm_jobs(seeds: usize) -> Vec<ArmJob> {
+    (0..seeds.max(1) as u64)
+        .flat_map(|k| {
+            ARMS.iter().map(move |(name, cotrain)| ArmJob {
+                name: name.to_string(),
+                cotrain: *cotrain,
+                seed: FIRST_TRAIN_SEED + k,
+            })
+        })
+        .collect()
+}
+
+/// One training run of a comparison: an arm and its seed.
+#[derive(Debug, Clone)]
+pub struct ArmJob {
+    /// Arm name (`cotrained`, `robot-only`).
+    pub name: String,
+    /// Whether the arm cotrains on human data.
+    pub cotrain: bool,
+    /// Training seed (weights, batches, noise).
+    pub seed: u64,
+}
+
+/// Trains `jobs` side by side, one per core (each run is single-threaded at this size, and every run
+/// draws only from its own seed, so the results do not depend on the scheduling).
+pub fn train_jobs(
+    config: &PolicyConfig,
+    scale: &Scale,
+    jobs: &[ArmJob],
+    robot: &EmbodimentData,
+    human: &EmbodimentData,
+    val_batches: &[trihands_policy::batch::TrainBatch],
+) -> Result<Vec<TrainedArm>> {
+    let multi = indicatif::MultiProgress::new();
+    let bars: Vec<ProgressBar> =
+        jobs.iter().map(|j| multi.add(bar(scale.train_steps, &format!("{} seed {}", j.name, j.seed)))).collect();
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len()).max(1);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: std::sync::Mutex<Vec<Option<Result<TrainedArm>>>> =
+        std::sync::Mutex::new((0..jobs.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    let Some(job) = jobs.get(i) else { break };
+                    let train = demo_train_config(scale, job.cotrain, job.seed);
+                    let source = TrainSetSource {
+                        human: job.cotrain.then(|| human.clone()),
+                        robot: robot.clone(),
+                        augment: config.augment,
+                    };
+                    let out = train_arm(config, train, source, val_batches, scale.val_every, &bars[i]);
+                    bars[i].finish();
+                    if let Ok(mut r) = results.lock() {
+                        r[i] = Some(out);
+                    }
+                }
+            });
+        }
+    });
+    let results = results.into_inner().map_err(|_| anyhow::anyhow!("a training thread panicked"))?;
+    results.into_iter().map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a training job did not run")))).collect()
+}
+
+/// Noise and flow times of the validation loss (fixed, so that checkpoints compare on equal terms).
+const VAL_NOISE_SEED: u64 = 77;
+
+/// The robot training set's samples, split into training and validation by episode.
+pub fn robot_splits(
+    set: &TrainSet,
+    episodes: &[DemoEpisode],
+    config: &PolicyConfig,
+) -> Result<(EmbodimentData, EmbodimentData)> {
+    let all = EmbodimentData::from_trainset(set, Embodiment::Robot, &robot_source(), config)?;
+    if episodes.len() != set.dataset.episodes.len() {
+        bail!(
+            "the robot set has {} episodes but the episode list names {}: rerun the robot stage",
+            set.dataset.episodes.len(),
+            episodes.len()
+        );
+    }
+    let val_rows: Vec<std::ops::Range<usize>> =
+        set.dataset.episodes.iter().zip(episodes).filter(|(_, e)| e.validation).map(|(m, _)| m.from..m.to).collect();
+    let is_val = |r: usize| val_rows.iter().any(|range| range.contains(&r));
+    Ok((all.filter_rows(|r| !is_val(r)), all.filter_rows(is_val)))
+}
+
+/// Fixed validation minibatches: every `stride`-th sample, in batches of `batch`.
+pub fn validation_batches(
+    data: &EmbodimentData,
+    batch: usize,
+    max_batches: usize,
+) -> Result<Vec<trihands_policy::batch::TrainBatch>> {
+    if data.len == 0 {
+        return Ok(Vec::new());
+    }
+    let n = (batch * max_batches).min(data.len);
+    let stride = (data.len / n.max(1)).max(1);
+    let indices: Vec<usize> = (0..data.len).step_by(stride).take(n).collect();
+    indices.chunks(batch.max(1)).map(|c| Ok(data.batch(c)?)).collect()
+}
+
+fn load_demo_episodes(out: &Path, w: &mut World) -> Result<()> {
+    if w.demo_episodes.is_empty() {
+        let path = out.join("robot").join(EPISODES_FILE);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {} (run the robot stage first)", path.display()))?;
+        w.demo_episodes = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn human_data(set: &TrainSet, config: &PolicyConfig) -> Result<EmbodimentData> {
+    Ok(EmbodimentData::from_trainset(
+        set,
         Embodiment::Human,
         &SourceConfig {
             ego_key: "observation.images.ego".into(),
@@ -483,57 +731,74 @@ pub fn train_stage(out: &Path, w: &mut World) -> Result<String> {
             gripper_key: None,
             relative_positions: RELATIVE_POSITIONS,
         },
-        &config,
-    )?;
+        config,
+    )?)
+}
+
+/// Stage: cotraining and robot-only training of the small flow-matching policy.
+pub fn train_stage(out: &Path, w: &mut World) -> Result<String> {
+    train_stage_into(out, out, w)
+}
+
+/// [`train_stage`] reading the datasets under `data` and writing under `out`.
+pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String> {
+    let config = demo_policy_config();
+    // Run on its own, the stage reads the training sets the earlier stages wrote.
+    if w.robot_set.is_none() {
+        w.robot_set = Some(TrainSet::open(&data.join("datasets/robot")).context("run the robot stage first")?);
+    }
+    if w.human_set.is_none() {
+        w.human_set = Some(TrainSet::open(&data.join("datasets/human")).context("run the human stage first")?);
+    }
+    load_demo_episodes(data, w)?;
+    let robot_set = w.robot_set.as_ref().context("no robot training set")?;
+    let human_set = w.human_set.as_ref().context("no human training set")?;
+    let (robot, robot_val) = robot_splits(robot_set, &w.demo_episodes, &config)?;
+    let human = human_data(human_set, &config)?;
+    let val_batches = validation_batches(&robot_val, 32, 4)?;
     w.robot_normalizer = Some(robot.normalizer.clone());
+    std::fs::create_dir_all(out.join("datasets"))?;
     plot_marginals(out, robot_set, human_set)?;
-    let device = trihands_policy::device::parse_device("flex")?;
     let mut lines = Vec::new();
-    for (name, cotrain) in [("cotrained", true), ("robot-only", false)] {
-        let train = TrainConfig {
-            steps: w.scale.train_steps,
-            batch_size: w.scale.batch,
-            warmup_steps: (w.scale.train_steps / 10).max(1),
-            cotrain,
-            seed: 7,
-            ..TrainConfig::default()
-        };
-        let mut source = TrainSetSource { human: cotrain.then(|| human.clone()), robot: robot.clone() };
-        let mut trainer = Trainer::new(config.clone(), train, PolicyStats::identity(&config), &device)?;
-        let pb = bar(w.scale.train_steps, name);
-        let t = Instant::now();
-        for _ in 0..w.scale.train_steps {
-            trainer.step(&mut source)?;
-            pb.inc(1);
-        }
-        pb.finish_and_clear();
-        let secs = t.elapsed().as_secs_f64();
-        let dir = out.join("policies").join(name);
-        trainer.save_checkpoint(&dir)?;
-        trainer.write_loss_csv(&dir.join("loss.csv"))?;
-        let history = trainer.history.clone();
+    let jobs = arm_jobs(w.seeds);
+    let trained = train_jobs(&config, &w.scale, &jobs, &robot, &human, &val_batches)?;
+    for (job, arm) in jobs.iter().zip(trained) {
+        let cotrain = job.cotrain;
+        let name = checkpoint_name(&job.name, job.seed, w.seeds);
+        let dir = out.join("policies").join(&name);
+        save_policy(&arm, &dir)?;
         let tail = |f: fn(&StepLog) -> Option<f64>| {
-            let v: Vec<f64> = history.iter().rev().take(20).filter_map(f).collect();
+            let v: Vec<f64> = arm.history.iter().rev().take(20).filter_map(f).collect();
             if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
         };
+        let best = arm.validation.iter().find(|(s, _)| *s == arm.selected_step).map_or(f64::NAN, |v| v.1);
         lines.push(format!(
-            "* **{name}**: {} steps, batch {} {}, {secs:.1} s ({:.0} ms/step); final robot loss {:.4}{}; \
-             checkpoint `policies/{name}`",
+            "* **{name}**: {} steps, batch {} {}, {:.1} s ({:.0} ms/step); final robot loss {:.4}{}; lowest \
+             validation loss {best:.4} at step {} (the kept weights); checkpoint `policies/{name}`",
             w.scale.train_steps,
             w.scale.batch,
             if cotrain { "human + robot" } else { "robot" },
-            secs * 1e3 / w.scale.train_steps as f64,
+            arm.seconds,
+            arm.seconds * 1e3 / w.scale.train_steps as f64,
             tail(|l| Some(l.robot)),
             if cotrain { format!(", human loss {:.4}", tail(|l| l.human)) } else { String::new() },
+            arm.selected_step,
         ));
-        w.policies.push((name.to_string(), Policy::from_trainer(&trainer), history));
+        w.policies.push(TrainedPolicy {
+            arm: job.name.clone(),
+            seed: job.seed,
+            policy: arm.policy,
+            history: arm.history,
+        });
     }
     plot_losses(&w.policies, &out.join("policies/loss.png"))?;
     Ok(format!(
         "Policy: {} parameters (tiny configuration at 32² ego / 16² wrist images, Transfusion-style shared \
          attention with modality experts, separate embodiment heads, Beta(1.5, 1) flow-matching times), on {} \
-         robot and {} human chunks ({} robot and {} human dropped by the 1st–99th percentile filter).  \n{}  \n\
-         Curves: `policies/loss.png` (log robot loss: red cotrained, orange robot-only; blue: human loss).  \n\
+         robot and {} human chunks ({} robot and {} human dropped by the 1st–99th percentile filter); {} robot \
+         validation chunks from held-out demonstrations select each arm's checkpoint.  \n{}  \n\
+         Curves: `policies/loss.png` (robot and human flow loss of each arm); validation losses and the kept \
+         step: `policies/<arm>/validation.csv`.  \n\
          Action marginals: `datasets/marginals.png` (blue human, orange robot; top raw camera-frame xyz, bottom \
          normalised).\n",
         config.num_params(),
@@ -541,8 +806,26 @@ pub fn train_stage(out: &Path, w: &mut World) -> Result<String> {
         human.len,
         robot.dropped,
         human.dropped,
+        robot_val.len,
         lines.join("\n"),
     ))
+}
+
+/// Writes a trained arm's checkpoint (config, the selected weights, statistics) with its loss and
+/// validation logs.
+pub fn save_policy(arm: &TrainedArm, dir: &Path) -> Result<()> {
+    arm.policy.save(dir)?;
+    let mut csv = String::from("step,robot,human,total,grad_norm,lr\n");
+    let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+    for l in &arm.history {
+        csv.push_str(&format!("{},{},{},{},{},{}\n", l.step, l.robot, opt(l.human), l.total, l.grad_norm, l.lr));
+    }
+    crate::cmd::write_atomic(&dir.join("loss.csv"), csv.as_bytes())?;
+    let mut val = String::from("step,validation_loss,selected\n");
+    for (step, loss) in &arm.validation {
+        val.push_str(&format!("{step},{loss},{}\n", u8::from(*step == arm.selected_step)));
+    }
+    crate::cmd::write_atomic(&dir.join("validation.csv"), val.as_bytes())
 }
 
 fn plot_marginals(out: &Path, robot: &TrainSet, human: &TrainSet) -> Result<()> {
@@ -561,51 +844,121 @@ fn plot_marginals(out: &Path, robot: &TrainSet, human: &TrainSet) -> Result<()> 
     Ok(())
 }
 
-fn plot_losses(policies: &[(String, Policy, Vec<StepLog>)], path: &Path) -> Result<()> {
-    let (w, h) = (720u32, 360u32);
-    let mut img = RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
-    let colours = [[200u8, 30, 30], [240, 150, 20]];
-    let mut series: Vec<(Vec<f64>, [u8; 3])> = Vec::new();
-    for (i, (_, _, hist)) in policies.iter().enumerate() {
-        series.push((hist.iter().map(|l| l.robot).collect(), colours[i % 2]));
-        let human: Vec<f64> = hist.iter().filter_map(|l| l.human).collect();
+fn plot_losses(policies: &[TrainedPolicy], path: &Path) -> Result<()> {
+    use crate::cmd::plots::{Series, lines, smooth};
+    let mut series = Vec::new();
+    let several = policies.iter().any(|p| p.seed != FIRST_TRAIN_SEED);
+    for (i, p) in policies.iter().enumerate() {
+        let name = if several { format!("{} seed {}", p.arm, p.seed) } else { p.arm.clone() };
+        let hist = &p.history;
+        let robot: Vec<(f64, f64)> = hist.iter().map(|l| (l.step as f64, l.robot)).collect();
+        series.push(Series { label: format!("{name}: robot loss"), points: smooth(&robot, 25), colour: i });
+        let human: Vec<(f64, f64)> = hist.iter().filter_map(|l| Some((l.step as f64, l.human?))).collect();
         if !human.is_empty() {
-            series.push((human, [30, 60, 200]));
+            series.push(Series { label: format!("{name}: human loss"), points: smooth(&human, 25), colour: 2 + i });
         }
     }
-    let vals: Vec<f64> = series.iter().flat_map(|(s, _)| s.iter().copied()).filter(|v| *v > 0.0).collect();
-    if vals.is_empty() {
+    if series.is_empty() {
         return Ok(());
     }
-    let lo = vals.iter().copied().fold(f64::INFINITY, f64::min).ln();
-    let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max).ln().max(lo + 1e-6);
-    for (s, colour) in &series {
-        // A 10-step moving average keeps the curves readable.
-        let n = s.len().max(2);
-        for i in 0..s.len() {
-            let win = &s[i.saturating_sub(9)..=i];
-            let v = win.iter().sum::<f64>() / win.len() as f64;
-            if v <= 0.0 {
-                continue;
-            }
-            let x = (i as f64 / (n - 1) as f64 * f64::from(w - 1)) as u32;
-            let y = ((1.0 - (v.ln() - lo) / (hi - lo)) * f64::from(h - 3)) as u32;
-            for dy in 0..2 {
-                if let Some(p) = img.get_pixel_mut_checked(x.min(w - 1), (y + dy).min(h - 1)) {
-                    *p = image::Rgb(*colour);
-                }
-            }
-        }
+    lines(
+        path,
+        "Flow-matching training loss (25-step moving average)",
+        "optimisation step",
+        "loss (log scale)",
+        &series,
+        true,
+    )
+}
+
+/// Turns a normalised action chunk — the policy's output, or a training chunk exactly as the policy was
+/// trained on it — into robot steps: relative positions made absolute with the normalised proprioception,
+/// denormalised by the robot set's statistics, decoded by the action space. The policy and the replay
+/// oracle share it, so the oracle proves this path.
+#[derive(Clone, Copy)]
+pub struct ChunkDecoder<'a> {
+    normalizer: &'a Normalizer,
+    space: ActionSpace,
+}
+
+impl<'a> ChunkDecoder<'a> {
+    /// The demo's decoder for the robot set's normaliser.
+    pub fn new(normalizer: &'a Normalizer) -> Self {
+        Self { normalizer, space: ActionSpace { rotation: RotationRepr::SixD } }
     }
-    save_png(&img, path)
+
+    /// The normalised proprioception of an observation (measured TCP pose and gripper opening).
+    pub fn proprio(&self, obs: &RobotObservation) -> Vec<f32> {
+        let state = self.space.encode(&obs.camera_from_tcp, trihands_dataset::Grasp::NoOp);
+        proprio_vector(self.normalizer, &state, Some(obs.gripper_fraction))
+    }
+
+    /// Decodes `chunk` (`H·D` normalised values) given the normalised `proprio` it was predicted from.
+    pub fn decode(&self, chunk: &[f32], proprio: &[f32]) -> trihands_sim::Result<Vec<trihands_robot::ActionStep>> {
+        let fail = |e: String| trihands_sim::SimError::InvalidConfig(format!("decoding a chunk: {e}"));
+        let d = self.space.dim();
+        let mut steps = Vec::with_capacity(chunk.len() / d.max(1));
+        for raw in chunk.chunks_exact(d) {
+            let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
+            if RELATIVE_POSITIONS {
+                to_absolute(&mut v, proprio);
+            }
+            self.normalizer.denormalize(&mut v);
+            let (pose, grasp) = self.space.decode(&v).map_err(|e| fail(e.to_string()))?;
+            let grasp = match grasp {
+                trihands_dataset::Grasp::Open => trihands_robot::Grasp::Open,
+                trihands_dataset::Grasp::Close => trihands_robot::Grasp::Close,
+                trihands_dataset::Grasp::NoOp => trihands_robot::Grasp::NoOp,
+            };
+            steps.push(trihands_robot::ActionStep { camera_from_tcp: pose, grasp });
+        }
+        Ok(steps)
+    }
+}
+
+/// Rung a of the diagnosis ladder (the action-path oracle): replays one demonstration's own training
+/// chunks — read back from the stored training set, normalised exactly as the policy is trained on them —
+/// through the policy's decoding and execution path, re-planning from the chunk stored at the current
+/// time step. If it fails, the bug is in frames, normalisation, decoding, IK or the executor, not in
+/// learning.
+pub struct ReplayController<'a> {
+    data: &'a EmbodimentData,
+    decoder: ChunkDecoder<'a>,
+    rows: std::ops::Range<usize>,
+}
+
+impl<'a> ReplayController<'a> {
+    /// Replays the samples of training-set rows `rows` (one episode) of `data`.
+    pub fn new(data: &'a EmbodimentData, normalizer: &'a Normalizer, rows: std::ops::Range<usize>) -> Self {
+        Self { data, decoder: ChunkDecoder::new(normalizer), rows }
+    }
+}
+
+impl Controller for ReplayController<'_> {
+    fn reset(&mut self, _world: &TaskWorld, _rig: &RobotRig) -> trihands_sim::Result<()> {
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &RobotObservation) -> trihands_sim::Result<Option<Vec<trihands_robot::ActionStep>>> {
+        let row = self.rows.start + obs.step;
+        if row >= self.rows.end {
+            return Ok(None);
+        }
+        // A row the percentile filter dropped replays the nearest kept row before it.
+        let Some(i) = (self.rows.start..=row).rev().find_map(|r| self.data.sample_of_row(r)) else {
+            return Ok(None);
+        };
+        let Some((chunk, _, _)) = self.data.sample(i) else { return Ok(None) };
+        let proprio = self.decoder.proprio(obs);
+        Ok(Some(self.decoder.decode(chunk, &proprio)?))
+    }
 }
 
 /// Drives the robot with a trained policy: observations → normalised proprio and images → a sampled chunk →
 /// denormalised camera-frame TCP poses and ternary grasps.
 pub struct PolicyController<'a> {
     policy: &'a Policy,
-    normalizer: &'a Normalizer,
-    space: ActionSpace,
+    decoder: ChunkDecoder<'a>,
     seed: u64,
     calls: u64,
     zero_noise: bool,
@@ -615,7 +968,7 @@ impl<'a> PolicyController<'a> {
     /// A controller sampling with noise seeds derived from `seed`, or from zero noise (the flow's
     /// deterministic "mode" sample) when `zero_noise`.
     pub fn new(policy: &'a Policy, normalizer: &'a Normalizer, seed: u64, zero_noise: bool) -> Self {
-        Self { policy, normalizer, space: ActionSpace { rotation: RotationRepr::SixD }, seed, calls: 0, zero_noise }
+        Self { policy, decoder: ChunkDecoder::new(normalizer), seed, calls: 0, zero_noise }
     }
 }
 
@@ -692,8 +1045,7 @@ impl Controller for PolicyController<'_> {
 
     fn act(&mut self, obs: &RobotObservation) -> trihands_sim::Result<Option<Vec<trihands_robot::ActionStep>>> {
         let fail = |e: String| trihands_sim::SimError::InvalidConfig(format!("policy: {e}"));
-        let state = self.space.encode(&obs.camera_from_tcp, trihands_dataset::Grasp::NoOp);
-        let proprio = proprio_vector(self.normalizer, &state, Some(obs.gripper_fraction));
+        let proprio = self.decoder.proprio(obs);
         let observation = Observation {
             ego: ImageBatch { data: chw(&obs.ego), batch: 1, channels: 3, size: obs.ego.width() as usize },
             wrist: Some(ImageBatch { data: chw(&obs.wrist), batch: 1, channels: 3, size: obs.wrist.width() as usize }),
@@ -703,23 +1055,16 @@ impl Controller for PolicyController<'_> {
         };
         let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);
         self.calls += 1;
-        let chunk = sample_chunk(self.policy, &observation, self.zero_noise, seed).map_err(|e| fail(e.to_string()))?;
-        let mut steps = Vec::with_capacity(chunk.horizon);
-        for raw in chunk.actions.chunks_exact(chunk.dim) {
-            let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
-            if RELATIVE_POSITIONS {
-                to_absolute(&mut v, &proprio);
+        let mut observation = observation;
+        if let Some(augment) = &self.policy.config().augment {
+            // Test-time augmentation: the training pipeline and parameters, seeded per call.
+            augment_images(&mut observation.ego, augment, seed).map_err(|e| fail(e.to_string()))?;
+            if let Some(w) = observation.wrist.as_mut() {
+                augment_images(w, augment, seed ^ WRIST_SEED).map_err(|e| fail(e.to_string()))?;
             }
-            self.normalizer.denormalize(&mut v);
-            let (pose, grasp) = self.space.decode(&v).map_err(|e| fail(e.to_string()))?;
-            let grasp = match grasp {
-                trihands_dataset::Grasp::Open => trihands_robot::Grasp::Open,
-                trihands_dataset::Grasp::Close => trihands_robot::Grasp::Close,
-                trihands_dataset::Grasp::NoOp => trihands_robot::Grasp::NoOp,
-            };
-            steps.push(trihands_robot::ActionStep { camera_from_tcp: pose, grasp });
         }
-        Ok(Some(steps))
+        let chunk = sample_chunk(self.policy, &observation, self.zero_noise, seed).map_err(|e| fail(e.to_string()))?;
+        Ok(Some(self.decoder.decode(&chunk.actions, &proprio)?))
     }
 }
 
@@ -736,25 +1081,30 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     }
     if w.policies.is_empty() {
         let device = trihands_policy::device::parse_device("flex")?;
-        for name in ["cotrained", "robot-only"] {
-            let policy =
-                Policy::load(&out.join("policies").join(name), &device).context("run the policy stage first")?;
-            w.policies.push((name.to_string(), policy, Vec::new()));
+        for job in arm_jobs(w.seeds) {
+            let dir = out.join("policies").join(checkpoint_name(&job.name, job.seed, w.seeds));
+            let policy = Policy::load(&dir, &device)
+                .with_context(|| format!("loading {} (run the policy stage first)", dir.display()))?;
+            w.policies.push(TrainedPolicy { arm: job.name, seed: job.seed, policy, history: Vec::new() });
         }
     }
+    load_demo_episodes(out, w)?;
     let normalizer = w.robot_normalizer.as_ref().context("no robot normaliser")?;
     // Open-loop accuracy on robot training samples: how far the sampled chunks are from the expert's.
     let robot_set = match &w.robot_set {
         Some(s) => s.clone(),
         None => TrainSet::open(&out.join("datasets/robot")).context("run the robot stage first")?,
     };
-    let robot_data =
-        EmbodimentData::from_trainset(&robot_set, Embodiment::Robot, &robot_source(), &demo_policy_config())?;
+    let (robot_data, _) = robot_splits(&robot_set, &w.demo_episodes, &demo_policy_config())?;
+    let stream = StreamConfig { blend_steps: w.blend_steps, ..StreamConfig::default() };
+    let oracle = replay_oracle(w, &robot_set, normalizer, &stream)?;
     let mut open_loop = Vec::new();
-    for (name, policy, _) in &w.policies {
-        let (first, all, rot) = open_loop_error(policy, &robot_data, normalizer, 64, w.zero_noise)?;
+    for p in &w.policies {
+        let (first, all, rot) = open_loop_error(&p.policy, &robot_data, normalizer, 64, w.zero_noise)?;
         open_loop.push(format!(
-            "{name}: first step {:.1} mm / {:.3} rad, whole chunk {:.1} mm",
+            "{} (seed {}): first step {:.1} mm / {:.3} rad, whole chunk {:.1} mm",
+            p.arm,
+            p.seed,
             first * 1e3,
             rot,
             all * 1e3
@@ -773,41 +1123,21 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
             seed: EVAL_TRAIN_SEED + i as u64,
         }));
     }
-    let cfg = EpisodeConfig {
-        max_steps: w.scale.max_steps,
-        execute_steps: 15,
-        record: false,
-        stop_on_success: true,
-        max_refusals: MAX_REFUSALS,
-        blend_steps: w.blend_steps,
-    };
-    let mut records = Vec::new();
-    let mut refusals = 0usize;
+    let cfg = eval_episode_config(w);
+    let jobs: Vec<EvalJob> = w
+        .policies
+        .iter()
+        .map(|p| EvalJob { arm: p.arm.clone(), train_seed: (w.seeds > 1).then_some(p.seed), policy: &p.policy })
+        .collect();
+    let results = evaluate(&w.rig, normalizer, &jobs, &specs, &cfg, w.zero_noise)?;
+    let refusals: usize = results.iter().map(|(_, o)| o.refusals).sum();
     let mut examples: Vec<(String, EpisodeOutcome)> = Vec::new();
-    for (name, policy, _) in &w.policies {
-        let pb = bar(specs.len(), &format!("eval {name}"));
-        for (episode, spec) in specs.iter().enumerate() {
-            // Identical test episodes (environment and noise seeds) for every arm.
-            let mut ctrl = PolicyController::new(policy, normalizer, spec.seed, w.zero_noise);
-            let outcome = run_episode(&w.rig, *spec, &mut ctrl, &cfg)?;
-            records.push(RolloutRecord {
-                policy: name.clone(),
-                task: spec.task.name().into(),
-                environment: spec.split.name().into(),
-                episode: episode as u64,
-                seed: spec.seed,
-                success: outcome.success,
-                steps: outcome.steps as u64,
-                reason: if outcome.success { None } else { outcome.reason.clone() },
-            });
-            refusals += outcome.refusals;
-            if episode == 0 {
-                examples.push((name.clone(), outcome));
-            }
-            pb.inc(1);
+    for (r, o) in &results {
+        if r.episode == 0 && r.train_seed.is_none_or(|s| s == FIRST_TRAIN_SEED) {
+            examples.push((r.policy.clone(), o.clone()));
         }
-        pb.finish_and_clear();
     }
+    let records: Vec<RolloutRecord> = results.into_iter().map(|(r, _)| r).collect();
     let log = dir.join("rollouts.jsonl");
     write_rollouts(&log, &records)?;
     let table = SuccessTable::from_records(&records, 0.95)?;
@@ -840,7 +1170,10 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
              {refusals} chunks in all; {safety} failed episodes end with a refusal ({kinds}). \
              Rollouts: `eval/rollouts.jsonl` (recompute the table with `trihands eval report eval/rollouts.jsonl`); \
              bars: `eval/success.png`; first/last ego frames of one episode per policy: `eval/*_first_last.png`.  \n\
-             Chunk blending from the measured pose: {} steps.  \n\
+             Chunks are streamed from the last command (blending {} steps, then at most {:.0} mm and {:.2} rad \
+             per step towards the prediction; the envelope checks what is sent).  \n\
+             Action-path oracle (the demonstrations' own training chunks replayed through this path, rung a): \
+             {}/{} demonstrations completed.  \n\
              Open-loop error on 64 robot training samples ({} sampling; the executor refuses a first step \
              beyond 30 mm or one needing more than 2.5 rad/s at a joint): {}.\n",
             specs.len(),
@@ -848,6 +1181,10 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
             w.scale.eval_train,
             w.scale.max_steps,
             w.blend_steps,
+            stream.max_step_m * 1e3,
+            stream.max_step_rad,
+            oracle.0,
+            oracle.1,
             if w.zero_noise { "zero-noise" } else { "seeded-noise" },
             open_loop.join("; "),
         ),
@@ -855,43 +1192,120 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     ))
 }
 
+/// How evaluation episodes run: 15 of each chunk open loop, streamed from the last command, ending at
+/// success, the step limit or too many refusals.
+pub fn eval_episode_config(w: &World) -> EpisodeConfig {
+    EpisodeConfig {
+        max_steps: w.scale.max_steps,
+        execute_steps: 15,
+        record: false,
+        stop_on_success: true,
+        max_refusals: MAX_REFUSALS,
+        stream: Some(StreamConfig { blend_steps: w.blend_steps, ..StreamConfig::default() }),
+    }
+}
+
+/// One policy to evaluate: its arm, its training seed (when an arm has several) and the policy.
+pub struct EvalJob<'a> {
+    /// Arm name (the rollout records' `policy`).
+    pub arm: String,
+    /// Training seed, when the arm was trained with several.
+    pub train_seed: Option<u64>,
+    /// The policy.
+    pub policy: &'a Policy,
+}
+
+/// Runs every job on every environment of `specs`, episodes spread over the cores. Episode `i` of every
+/// job uses the same environment and the same noise seeds (paired episodes across arms and seeds).
+pub fn evaluate(
+    rig: &RobotRig,
+    normalizer: &Normalizer,
+    jobs: &[EvalJob<'_>],
+    specs: &[EnvSpec],
+    cfg: &EpisodeConfig,
+    zero_noise: bool,
+) -> Result<Vec<(RolloutRecord, EpisodeOutcome)>> {
+    use rayon::prelude::*;
+    let pb = bar(jobs.len() * specs.len(), "closed-loop episodes");
+    let pairs: Vec<(usize, usize)> = (0..jobs.len()).flat_map(|j| (0..specs.len()).map(move |e| (j, e))).collect();
+    let out: Result<Vec<_>> = pairs
+        .par_iter()
+        .map(|&(j, e)| {
+            let (job, spec) = (&jobs[j], specs[e]);
+            let mut ctrl = PolicyController::new(job.policy, normalizer, spec.seed, zero_noise);
+            let outcome = run_episode(rig, spec, &mut ctrl, cfg)?;
+            pb.inc(1);
+            let record = RolloutRecord {
+                policy: job.arm.clone(),
+                task: spec.task.name().into(),
+                environment: spec.split.name().into(),
+                episode: e as u64,
+                seed: spec.seed,
+                success: outcome.success,
+                steps: outcome.steps as u64,
+                reason: if outcome.success { None } else { outcome.reason.clone() },
+                train_seed: job.train_seed,
+            };
+            Ok((record, outcome))
+        })
+        .collect();
+    pb.finish_and_clear();
+    out
+}
+
+/// Rung a: replays every demonstration's training chunks in its own environment through the evaluation
+/// path; returns `(successes, episodes)`.
+pub fn replay_oracle(
+    w: &World,
+    set: &TrainSet,
+    normalizer: &Normalizer,
+    stream: &StreamConfig,
+) -> Result<(usize, usize)> {
+    let all = EmbodimentData::from_trainset(set, Embodiment::Robot, &robot_source(), &demo_policy_config())?;
+    let pb = bar(w.demo_episodes.len(), "replay oracle");
+    let mut successes = 0;
+    for (meta, ep) in set.dataset.episodes.iter().zip(&w.demo_episodes) {
+        let cfg = EpisodeConfig {
+            max_steps: meta.length + 60,
+            execute_steps: 15,
+            record: false,
+            stop_on_success: true,
+            max_refusals: MAX_REFUSALS,
+            stream: Some(*stream),
+        };
+        let mut ctrl = ReplayController::new(&all, normalizer, meta.from..meta.to);
+        let outcome = run_episode(&w.rig, ep.spec, &mut ctrl, &cfg)?;
+        successes += usize::from(outcome.success);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok((successes, w.demo_episodes.len()))
+}
+
 fn plot_success(table: &SuccessTable, path: &Path) -> Result<()> {
-    // Bars per (split, task, policy) with Clopper–Pearson whiskers; success 0…1 bottom to top.
-    let (w, h) = (720u32, 300u32);
-    let mut img = RgbImage::from_pixel(w, h, image::Rgb([255, 255, 255]));
-    let colours = [[200u8, 30, 30], [240, 150, 20], [30, 60, 200], [40, 150, 60]];
-    let mut bars = Vec::new();
-    for split in &table.splits {
-        for (t, _) in split.tasks.iter().enumerate() {
-            for (p, row) in split.rows.iter().enumerate() {
-                if let Some(Some(s)) = row.tasks.get(t) {
-                    bars.push((s.rate, s.clopper_pearson.lower, s.clopper_pearson.upper, colours[p % colours.len()]));
-                }
-            }
-            bars.push((f64::NAN, 0.0, 0.0, [0, 0, 0]));
-        }
+    crate::cmd::plots::success_bars(path, table)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rung a of the diagnosis ladder: the demonstrations' own training chunks, read back from the stored
+    /// training set and replayed through the policy's decoding and execution path, complete ≥ 95 % of the
+    /// demonstrations.
+    #[test]
+    fn replay_oracle_completes_the_demonstrations() {
+        let dir = tempfile::tempdir().unwrap();
+        let scale = Scale { robot_demos: 3, val_demos: 1, ..Scale::new(true) };
+        let mut w = World::new(scale).unwrap();
+        robot_stage(dir.path(), &mut w).unwrap();
+        // Read back from disk, as the evaluation stage does.
+        let set = TrainSet::open(&dir.path().join("datasets/robot")).unwrap();
+        let normalizer = set.stats.features.get(trihands_dataset::trainset::keys::ACTION).unwrap().clone();
+        let stream = StreamConfig::default();
+        let (ok, n) = replay_oracle(&w, &set, &normalizer, &stream).unwrap();
+        println!("replay oracle: {ok}/{n} demonstrations");
+        assert_eq!(n, 8);
+        assert!(ok * 100 >= 95 * n, "replay oracle completed {ok}/{n}");
     }
-    let n = bars.len().max(1) as u32;
-    let bw = (w - 20) / n;
-    let y_of = |v: f64| (f64::from(h - 10) - v.clamp(0.0, 1.0) * f64::from(h - 20)) as u32;
-    for (i, (rate, lo, hi, colour)) in bars.iter().enumerate() {
-        if !rate.is_finite() {
-            continue;
-        }
-        let x0 = 10 + i as u32 * bw;
-        for x in x0 + 2..x0 + bw.saturating_sub(2) {
-            for y in y_of(*rate)..=y_of(0.0) {
-                img.put_pixel(x.min(w - 1), y.min(h - 1), image::Rgb(*colour));
-            }
-        }
-        let xc = (x0 + bw / 2).min(w - 1);
-        for y in y_of(*hi)..=y_of(*lo) {
-            img.put_pixel(xc, y.min(h - 1), image::Rgb([0, 0, 0]));
-        }
-    }
-    for x in 0..w {
-        img.put_pixel(x, y_of(0.0), image::Rgb([0, 0, 0]));
-        img.put_pixel(x, y_of(1.0), image::Rgb([200, 200, 200]));
-    }
-    save_png(&img, path)
 }

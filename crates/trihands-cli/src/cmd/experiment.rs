@@ -1,0 +1,387 @@
+//! `trihands experiment cotrain`: the cotraining comparison measured honestly — both arms trained with
+//! several seeds on the same data and budget, every (arm, seed) evaluated on the same unseen and training
+//! environments with identical episodes, and the difference reported with intervals that respect the
+//! clustering (seeds and environments).
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use trihands_dataset::TrainSet;
+use trihands_sim::rollout::{RolloutRecord, SuccessTable, write_rollouts};
+use trihands_sim::stats::{Interval, clopper_pearson, wilson};
+use trihands_sim::task::{EnvSpec, Split, TaskKind};
+
+use crate::cmd::world::{self, ARMS, EvalJob, Scale, World};
+
+/// Arguments of `trihands experiment`.
+#[derive(clap::Args, Debug)]
+pub struct ExperimentArgs {
+    #[command(subcommand)]
+    command: ExperimentCommand,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum ExperimentCommand {
+    /// Robot-only vs cotrained on the synthetic world: K seeds per arm, paired evaluation on the same
+    /// unseen and training environments, per-seed paired differences and an environment-level bootstrap.
+    Cotrain(CotrainArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct CotrainArgs {
+    /// Output folder (datasets, checkpoints, rollouts, report.md).
+    #[arg(long, default_value = "experiment-out")]
+    out: PathBuf,
+    /// Reuse the robot and human datasets of an earlier `trihands demo --out DIR` (or of this command)
+    /// instead of recording them again.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Training seeds per arm.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=16))]
+    seeds: u64,
+    /// Unseen (test-palette) environments per task.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    test_envs: u64,
+    /// New environments of the training palette per task (the convergence check).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    train_envs: u64,
+    /// Optimisation steps per run (every arm gets the same budget).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    steps: Option<u64>,
+    /// Bootstrap resamples of the environment-level interval on the difference.
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    bootstrap: u64,
+}
+
+/// Runs `trihands experiment`.
+pub fn run(args: &ExperimentArgs) -> Result<()> {
+    match &args.command {
+        ExperimentCommand::Cotrain(a) => cotrain(a),
+    }
+}
+
+fn cotrain(args: &CotrainArgs) -> Result<()> {
+    let start = Instant::now();
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut scale = Scale::new(false);
+    if let Some(steps) = args.steps {
+        scale.train_steps = steps as usize;
+    }
+    let mut w = World::new(scale)?;
+    w.seeds = args.seeds as usize;
+    let data = args.data.clone().unwrap_or_else(|| args.out.clone());
+    if args.data.is_none() {
+        eprintln!("[1/3] recording robot and human demonstrations");
+        world::robot_stage(&args.out, &mut w)?;
+        let model = args.out.join("mano/synthetic_mano_right.npz");
+        crate::cmd::write_atomic(&model, crate::cmd::demo::SYNTHETIC_MANO_NPZ)?;
+        world::human_stage(&args.out, &mut w, &model)?;
+    } else {
+        w.robot_set = Some(TrainSet::open(&data.join("datasets/robot")).context("reading the robot set of --data")?);
+        w.human_set = Some(TrainSet::open(&data.join("datasets/human")).context("reading the human set of --data")?);
+    }
+    eprintln!("[2/3] training {} arms × {} seeds", ARMS.len(), args.seeds);
+    world::train_stage_into(&data, &args.out, &mut w)?;
+    eprintln!("[3/3] evaluating");
+    let normalizer = w.robot_normalizer.clone().context("no robot normaliser")?;
+    let mut specs = Vec::new();
+    for task in TaskKind::ALL {
+        specs.extend((0..args.test_envs).map(|i| EnvSpec { task, split: Split::Test, seed: 50_000 + i }));
+        specs.extend((0..args.train_envs).map(|i| EnvSpec { task, split: Split::Train, seed: 90_000 + i }));
+    }
+    let cfg = world::eval_episode_config(&w);
+    let jobs: Vec<EvalJob> = w
+        .policies
+        .iter()
+        .map(|p| EvalJob { arm: p.arm.clone(), train_seed: Some(p.seed), policy: &p.policy })
+        .collect();
+    let records: Vec<RolloutRecord> =
+        world::evaluate(&w.rig, &normalizer, &jobs, &specs, &cfg, false)?.into_iter().map(|(r, _)| r).collect();
+    let dir = args.out.join("experiment");
+    std::fs::create_dir_all(&dir)?;
+    write_rollouts(dir.join("rollouts.jsonl"), &records)?;
+    let table = SuccessTable::from_records(&records, 0.95)?;
+    let analysis = analyse(&records, "cotrained", "robot-only", args.bootstrap as usize, 0.95)?;
+    crate::cmd::write_atomic(&dir.join("analysis.json"), serde_json::to_string_pretty(&analysis)?.as_bytes())?;
+    let mut report = String::from("# trihands experiment: cotrained vs robot-only\n\n");
+    writeln!(
+        report,
+        "Command: `{}`. {} seeds per arm, {} optimisation steps per run, batch {} per embodiment; every (arm, \
+         seed) evaluated on the same {} unseen and {} training-palette environments per task with identical \
+         episode seeds. Checkpoint per run: the lowest validation loss on held-out robot demonstrations.\n",
+        std::env::args().collect::<Vec<_>>().join(" "),
+        args.seeds,
+        w.scale.train_steps,
+        w.scale.batch,
+        args.test_envs,
+        args.train_envs,
+    )?;
+    writeln!(report, "## Success (pooled over seeds)\n\n{}\n", table.to_markdown())?;
+    report.push_str(&analysis.to_markdown());
+    writeln!(report, "\nTotal: {:.1} min\n", start.elapsed().as_secs_f64() / 60.0)?;
+    crate::cmd::write_atomic(&dir.join("report.md"), report.as_bytes())?;
+    println!("{report}");
+    println!("written to {}", dir.display());
+    Ok(())
+}
+
+/// Success of one arm on one split.
+#[derive(Debug, Clone, Serialize)]
+pub struct ArmSplit {
+    /// Arm.
+    pub arm: String,
+    /// Split (`test`, `train`).
+    pub environment: String,
+    /// Successes over all seeds.
+    pub successes: u64,
+    /// Episodes over all seeds.
+    pub episodes: u64,
+    /// Pooled Clopper–Pearson interval.
+    pub clopper_pearson: Interval,
+    /// Pooled Wilson interval.
+    pub wilson: Interval,
+    /// Success rate of each seed, in seed order.
+    pub per_seed: Vec<(u64, f64)>,
+}
+
+/// The paired comparison on one split.
+#[derive(Debug, Clone, Serialize)]
+pub struct Difference {
+    /// Split.
+    pub environment: String,
+    /// `rate(a) − rate(b)` of the k-th seed of each arm (seeds paired in order), on the same episodes.
+    pub per_seed: Vec<f64>,
+    /// Mean over seeds of the rate difference.
+    pub mean: f64,
+    /// Percentile bootstrap interval of the mean difference, resampling environments (task, seed of the
+    /// scene) with replacement and keeping every seed's episode of a drawn environment together.
+    pub bootstrap: Interval,
+    /// Seed-level interval: resampling the paired seed differences (wide with few seeds).
+    pub seed_bootstrap: Interval,
+}
+
+/// The whole analysis.
+#[derive(Debug, Clone, Serialize)]
+pub struct Analysis {
+    /// First arm (`a` in the differences).
+    pub a: String,
+    /// Second arm.
+    pub b: String,
+    /// Per arm and split.
+    pub arms: Vec<ArmSplit>,
+    /// Per split.
+    pub differences: Vec<Difference>,
+    /// Bootstrap resamples.
+    pub resamples: usize,
+}
+
+impl Analysis {
+    /// The analysis as Markdown, with a verdict read from the intervals alone.
+    pub fn to_markdown(&self) -> String {
+        let pct = |v: f64| format!("{:.1}", 100.0 * v);
+        let mut s = String::from("## Per arm (all seeds pooled) and per seed\n\n");
+        s.push_str("| environments | arm | successes | rate | 95% Clopper–Pearson | 95% Wilson | per seed |\n|---|---|---|---|---|---|---|\n");
+        for a in &self.arms {
+            let seeds: Vec<String> = a.per_seed.iter().map(|(seed, r)| format!("{seed}: {}%", pct(*r))).collect();
+            s.push_str(&format!(
+                "| {} | {} | {}/{} | {}% | [{}, {}] | [{}, {}] | {} |\n",
+                a.environment,
+                a.arm,
+                a.successes,
+                a.episodes,
+                pct(a.clopper_pearson.estimate),
+                pct(a.clopper_pearson.lower),
+                pct(a.clopper_pearson.upper),
+                pct(a.wilson.lower),
+                pct(a.wilson.upper),
+                seeds.join(", ")
+            ));
+        }
+        s.push_str(&format!(
+            "\n## Difference {} − {} (percentage points; paired episodes)\n\n| environments | per seed | mean | 95% environment bootstrap | 95% seed bootstrap | verdict |\n|---|---|---|---|---|---|\n",
+            self.a, self.b
+        ));
+        for d in &self.differences {
+            let verdict = if d.bootstrap.lower > 0.0 {
+                format!("{} helps", self.a)
+            } else if d.bootstrap.upper < 0.0 {
+                format!("{} hurts", self.a)
+            } else {
+                "inconclusive".to_string()
+            };
+            let seeds: Vec<String> = d.per_seed.iter().map(|v| format!("{:+.1}", 100.0 * v)).collect();
+            s.push_str(&format!(
+                "| {} | {} | {:+.1} | [{:+.1}, {:+.1}] | [{:+.1}, {:+.1}] | {verdict} |\n",
+                d.environment,
+                seeds.join(", "),
+                100.0 * d.mean,
+                100.0 * d.bootstrap.lower,
+                100.0 * d.bootstrap.upper,
+                100.0 * d.seed_bootstrap.lower,
+                100.0 * d.seed_bootstrap.upper,
+            ));
+        }
+        s.push_str(&format!(
+            "\nThe environment bootstrap ({} resamples) draws environments with replacement and keeps all seeds' \
+             episodes of a drawn environment together, so it accounts for the environment clustering; the seed \
+             bootstrap resamples the per-seed paired differences (training-seed clustering; coarse with few seeds). \
+             The verdict reads the environment interval only: \"helps\"/\"hurts\" when it excludes 0.\n",
+            self.resamples
+        ));
+        s
+    }
+}
+
+/// Success of every episode of one (arm, seed), by (task, environment seed).
+type Outcomes = std::collections::BTreeMap<(String, u64), bool>;
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// Per-arm rates, per-seed paired differences and bootstrap intervals of arm `a` minus arm `b`. Seeds of
+/// each arm are paired in ascending order; every arm must have the same number of seeds and the same
+/// episodes (task, environment seed) on each split.
+pub fn analyse(records: &[RolloutRecord], a: &str, b: &str, resamples: usize, confidence: f64) -> Result<Analysis> {
+    use std::collections::{BTreeMap, BTreeSet};
+    let alpha = 1.0 - confidence;
+    let splits: BTreeSet<&str> = records.iter().map(|r| r.environment.as_str()).collect();
+    let mut arms = Vec::new();
+    let mut differences = Vec::new();
+    for split in splits {
+        // outcome[arm][seed][(task, env seed)]
+        let mut outcome: BTreeMap<&str, BTreeMap<u64, Outcomes>> = BTreeMap::new();
+        for r in records.iter().filter(|r| r.environment == split) {
+            outcome
+                .entry(r.policy.as_str())
+                .or_default()
+                .entry(r.train_seed.unwrap_or(0))
+                .or_default()
+                .insert((r.task.clone(), r.seed), r.success);
+        }
+        for (arm, seeds) in &outcome {
+            let (k, n) =
+                seeds.values().flat_map(|m| m.values()).fold((0u64, 0u64), |(k, n), &s| (k + u64::from(s), n + 1));
+            arms.push(ArmSplit {
+                arm: arm.to_string(),
+                environment: split.to_string(),
+                successes: k,
+                episodes: n,
+                clopper_pearson: clopper_pearson(k, n, confidence)?,
+                wilson: wilson(k, n, confidence)?,
+                per_seed: seeds
+                    .iter()
+                    .map(|(s, m)| (*s, m.values().filter(|v| **v).count() as f64 / m.len().max(1) as f64))
+                    .collect(),
+            });
+        }
+        let (Some(sa), Some(sb)) = (outcome.get(a), outcome.get(b)) else { continue };
+        if sa.len() != sb.len() {
+            bail!("{split}: arm `{a}` has {} seeds, `{b}` has {}", sa.len(), sb.len());
+        }
+        let envs: Vec<(String, u64)> = sa.values().next().map(|m| m.keys().cloned().collect()).unwrap_or_default();
+        for m in sa.values().chain(sb.values()) {
+            if m.len() != envs.len() || !envs.iter().all(|e| m.contains_key(e)) {
+                bail!("{split}: the arms were not evaluated on the same episodes");
+            }
+        }
+        // diff[seed pair][env] = success(a) − success(b)
+        let diff: Vec<Vec<f64>> = sa
+            .values()
+            .zip(sb.values())
+            .map(|(ma, mb)| envs.iter().map(|e| f64::from(u8::from(ma[e])) - f64::from(u8::from(mb[e]))).collect())
+            .collect();
+        let per_seed: Vec<f64> = diff.iter().map(|d| d.iter().sum::<f64>() / d.len().max(1) as f64).collect();
+        let mean = per_seed.iter().sum::<f64>() / per_seed.len().max(1) as f64;
+        let mut rng = ChaCha8Rng::seed_from_u64(0x0b00_7571);
+        let ne = envs.len();
+        let mut boot: Vec<f64> = (0..resamples)
+            .map(|_| {
+                let draw: Vec<usize> = (0..ne).map(|_| rng.random_range(0..ne)).collect();
+                diff.iter().map(|d| draw.iter().map(|&i| d[i]).sum::<f64>() / ne as f64).sum::<f64>()
+                    / diff.len() as f64
+            })
+            .collect();
+        boot.sort_by(f64::total_cmp);
+        let ns = per_seed.len();
+        let mut seed_boot: Vec<f64> = (0..resamples)
+            .map(|_| (0..ns).map(|_| per_seed[rng.random_range(0..ns)]).sum::<f64>() / ns as f64)
+            .collect();
+        seed_boot.sort_by(f64::total_cmp);
+        let interval = |v: &[f64]| Interval {
+            estimate: mean,
+            lower: percentile(v, alpha / 2.0),
+            upper: percentile(v, 1.0 - alpha / 2.0),
+        };
+        differences.push(Difference {
+            environment: split.to_string(),
+            per_seed,
+            mean,
+            bootstrap: interval(&boot),
+            seed_bootstrap: interval(&seed_boot),
+        });
+    }
+    Ok(Analysis { a: a.to_string(), b: b.to_string(), arms, differences, resamples })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(policy: &str, seed: u64, env: u64, success: bool) -> RolloutRecord {
+        RolloutRecord {
+            policy: policy.into(),
+            task: "pick".into(),
+            environment: "test".into(),
+            episode: env,
+            seed: 50_000 + env,
+            success,
+            steps: 10,
+            reason: None,
+            train_seed: Some(seed),
+        }
+    }
+
+    #[test]
+    fn paired_differences_and_bootstrap_bracket_the_truth() {
+        // Arm a succeeds on envs 0..30 of 40, arm b on 0..10, for both seeds: +50 points everywhere.
+        let mut r = Vec::new();
+        for seed in [7, 8] {
+            for e in 0..40 {
+                r.push(rec("a", seed, e, e < 30));
+                r.push(rec("b", seed, e, e < 10));
+            }
+        }
+        let an = analyse(&r, "a", "b", 1000, 0.95).unwrap();
+        let d = &an.differences[0];
+        assert_eq!(d.per_seed, vec![0.5, 0.5]);
+        assert!((d.mean - 0.5).abs() < 1e-12);
+        assert!(d.bootstrap.lower > 0.25 && d.bootstrap.upper < 0.75 && d.bootstrap.lower < 0.5);
+        assert!(an.to_markdown().contains("a helps"));
+        let a = an.arms.iter().find(|x| x.arm == "a").unwrap();
+        assert_eq!((a.successes, a.episodes), (60, 80));
+        // No difference: the interval contains 0 and the verdict says so.
+        let same: Vec<RolloutRecord> =
+            r.iter().map(|x| RolloutRecord { success: x.seed % 2 == 0, ..x.clone() }).collect();
+        let an = analyse(&same, "a", "b", 1000, 0.95).unwrap();
+        assert!(an.differences[0].bootstrap.lower <= 0.0 && an.differences[0].bootstrap.upper >= 0.0);
+        assert!(an.to_markdown().contains("inconclusive"));
+    }
+
+    #[test]
+    fn unpaired_evaluations_are_refused() {
+        let r = vec![rec("a", 7, 0, true), rec("b", 7, 1, true)];
+        assert!(analyse(&r, "a", "b", 100, 0.95).is_err());
+        let r = vec![rec("a", 7, 0, true), rec("a", 8, 0, true), rec("b", 7, 0, true)];
+        assert!(analyse(&r, "a", "b", 100, 0.95).is_err());
+    }
+}
