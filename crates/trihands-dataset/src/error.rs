@@ -163,6 +163,15 @@ pub enum DatasetError {
     /// A geometry error (e.g. a degenerate 6D rotation).
     #[error(transparent)]
     Geometry(#[from] trihands_geometry::GeometryError),
+    /// An output path that trihands refuses to replace: a symlink, a directory, a device or another
+    /// non-regular file (nothing was written).
+    #[error("{path}: refusing to write: {reason}")]
+    UnsafeOutput {
+        /// The output path.
+        path: PathBuf,
+        /// Why (what the path is).
+        reason: String,
+    },
     /// The output already exists; trihands never overwrites a dataset.
     #[error("{path}: already exists")]
     AlreadyExists {
