@@ -69,6 +69,33 @@ pub enum TriangulationError {
         /// What went wrong.
         message: String,
     },
+    /// An output path that trihands refuses to replace: a symlink, a directory, a device or another
+    /// non-regular file (nothing was written).
+    #[error("{path}: refusing to write: {reason}")]
+    UnsafeOutput {
+        /// The output path.
+        path: PathBuf,
+        /// Why (what the path is).
+        reason: String,
+    },
+    /// Two inputs of one run would write the same output files.
+    #[error(
+        "inputs {first_index} ({}) and {second_index} ({}) share the output name {name:?}; rename one of them",
+        .first.display(),
+        .second.display()
+    )]
+    DuplicateTakeName {
+        /// The shared output name.
+        name: String,
+        /// 1-based position of the first input in the list (the manifest's take entries).
+        first_index: usize,
+        /// The first input.
+        first: PathBuf,
+        /// 1-based position of the second input.
+        second_index: usize,
+        /// The second input.
+        second: PathBuf,
+    },
     /// A camera or pose error from `trihands-geometry`.
     #[error(transparent)]
     Geometry(#[from] trihands_geometry::GeometryError),

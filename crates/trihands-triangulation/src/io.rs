@@ -29,8 +29,12 @@
 //!
 //! # Outputs (per take, in the output directory; written atomically, temp file then rename)
 //! * `<take>.parquet`: one row per frame and hand (see [`parquet_bytes`] for the columns).
-//! * `<take>.summary.json`: the [`TakeSummary`](crate::pipeline::TakeSummary), written last, so its presence
-//!   marks the take as done (re-runs skip it).
+//! * `<take>.summary.json`: the [`TakeSummary`](crate::pipeline::TakeSummary), written last. A take is done
+//!   (re-runs skip it) only when its summary parses, its parquet exists and the parquet's row count is the
+//!   summary's `hand_frames_in` ([`take_is_complete`]); otherwise it is triangulated again.
+//!
+//! Outputs are replaced only where they are regular files: a symlink, directory or special file at an output
+//! path is refused ([`TriangulationError::UnsafeOutput`](crate::TriangulationError::UnsafeOutput)).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
@@ -551,15 +555,61 @@ pub fn expand_inputs(path: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-/// Writes bytes to `path` atomically: a temporary file in the same directory, then a rename.
+/// Why `path` must not be replaced by a file write, or `None` when it is absent or a regular file.
+/// Symlinks are not followed: a symlink is refused whatever it points to.
+fn unsafe_output_reason(path: &Path) -> std::io::Result<Option<&'static str>> {
+    let meta = match fs::symlink_metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e),
+    };
+    let t = meta.file_type();
+    Ok(if t.is_symlink() {
+        Some("it is a symbolic link (trihands does not write through or replace links)")
+    } else if t.is_dir() {
+        Some("it is a directory")
+    } else if !t.is_file() {
+        Some("it is not a regular file (a device, FIFO or socket)")
+    } else {
+        None
+    })
+}
+
+fn check_output_file(path: &Path) -> Result<()> {
+    match unsafe_output_reason(path).map_err(|e| TriangulationError::io(path, e))? {
+        Some(reason) => Err(TriangulationError::UnsafeOutput { path: path.to_path_buf(), reason: reason.into() }),
+        None => Ok(()),
+    }
+}
+
+/// Writes bytes to `path` atomically: a temporary file in the same directory, then a rename. A `path` that
+/// exists and is not a regular file (a symlink, directory, device …) is refused with
+/// [`TriangulationError::UnsafeOutput`]; the temporary file is removed on every error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, bytes, &|| {})
+}
+
+/// [`write_atomic`] with a hook between writing the temporary file and the rename (for tests).
+fn write_atomic_with(path: &Path, bytes: &[u8], before_rename: &dyn Fn()) -> Result<()> {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    check_output_file(path)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let mut f = fs::File::create(&tmp).map_err(|e| TriangulationError::io(&tmp, e))?;
-    f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| TriangulationError::io(&tmp, e))?;
-    drop(f);
-    fs::rename(&tmp, path).map_err(|e| TriangulationError::io(path, e))
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
+    let mut f =
+        fs::OpenOptions::new().write(true).create_new(true).open(&tmp).map_err(|e| TriangulationError::io(&tmp, e))?;
+    let result = (|| {
+        f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| TriangulationError::io(&tmp, e))?;
+        drop(f);
+        before_rename();
+        check_output_file(path)?;
+        fs::rename(&tmp, path).map_err(|e| TriangulationError::io(path, e))
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
 }
 
 fn flat_joints(j: &[Option<Vector3<f64>>; NUM_JOINTS], out: &mut Vec<f64>) {
@@ -677,24 +727,108 @@ pub fn parquet_bytes(result: &TakeResult) -> Result<Vec<u8>, String> {
 pub fn write_take_outputs(result: &TakeResult, out_dir: &Path) -> Result<()> {
     fs::create_dir_all(out_dir).map_err(|e| TriangulationError::io(out_dir, e))?;
     let name = &result.summary.take;
-    let pq = out_dir.join(format!("{name}.parquet"));
+    let pq = parquet_path(out_dir, name);
     let bytes = parquet_bytes(result).map_err(|message| TriangulationError::Parquet { path: pq.clone(), message })?;
     write_atomic(&pq, &bytes)?;
-    let summary_path = out_dir.join(format!("{name}.summary.json"));
-    let json =
-        serde_json::to_vec_pretty(&result.summary).map_err(|e| TriangulationError::parse(&summary_path, "-", e))?;
-    write_atomic(&summary_path, &json)
+    let sp = summary_path(out_dir, name);
+    let json = serde_json::to_vec_pretty(&result.summary).map_err(|e| TriangulationError::parse(&sp, "-", e))?;
+    write_atomic(&sp, &json)
 }
 
-/// The summary file that marks a take as done.
+/// The summary file of a take (written last; see [`take_is_complete`] for what marks a take as done).
 pub fn summary_path(out_dir: &Path, take_name: &str) -> PathBuf {
     out_dir.join(format!("{take_name}.summary.json"))
 }
 
-/// The names of the takes whose summaries exist in `out_dir`.
+/// The parquet file of a take.
+pub fn parquet_path(out_dir: &Path, take_name: &str) -> PathBuf {
+    out_dir.join(format!("{take_name}.parquet"))
+}
+
+/// Why the outputs of `take_name` in `out_dir` do not make a finished take, or `Ok(())` when they do: the
+/// summary parses, the parquet file exists, and its row count is the summary's `hand_frames_in` (one row per
+/// frame and hand).
+pub fn take_is_complete(out_dir: &Path, take_name: &str) -> std::result::Result<(), String> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let sp = summary_path(out_dir, take_name);
+    let text = fs::read_to_string(&sp).map_err(|e| format!("{}: {e}", sp.display()))?;
+    // Read as plain JSON: a summary's float fields may hold null (NaN written by serde_json).
+    let summary: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", sp.display()))?;
+    let expected = summary
+        .get("hand_frames_in")
+        .and_then(Value::as_u64)
+        .ok_or_else(|| format!("{}: no hand_frames_in count", sp.display()))?;
+    let pq = parquet_path(out_dir, take_name);
+    let file = fs::File::open(&pq).map_err(|e| format!("{}: {e}", pq.display()))?;
+    let reader = SerializedFileReader::new(file).map_err(|e| format!("{}: {e}", pq.display()))?;
+    let rows = reader.metadata().file_metadata().num_rows();
+    if u64::try_from(rows).ok() != Some(expected) {
+        return Err(format!("{}: {rows} rows but {} says {expected} hand-frames", pq.display(), sp.display()));
+    }
+    Ok(())
+}
+
+/// The names of the takes whose outputs in `out_dir` are complete (see [`take_is_complete`]).
 pub fn done_takes(out_dir: &Path) -> BTreeSet<String> {
     let Ok(rd) = fs::read_dir(out_dir) else { return BTreeSet::new() };
     rd.filter_map(|e| e.ok())
         .filter_map(|e| e.file_name().to_str().and_then(|n| n.strip_suffix(".summary.json")).map(str::to_string))
+        .filter(|n| take_is_complete(out_dir, n).is_ok())
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn leftovers(dir: &Path) -> Vec<String> {
+        fs::read_dir(dir)
+            .expect("read dir")
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.contains(".tmp-"))
+            .collect()
+    }
+
+    #[test]
+    fn write_atomic_replaces_regular_files_only() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("a.json");
+        write_atomic(&p, b"one").expect("write");
+        write_atomic(&p, b"two").expect("overwrite");
+        assert_eq!(fs::read(&p).expect("read"), b"two");
+        let sub = dir.path().join("sub.json");
+        fs::create_dir(&sub).expect("mkdir");
+        let err = write_atomic(&sub, b"x").expect_err("a directory is refused");
+        assert!(matches!(err, TriangulationError::UnsafeOutput { .. }), "{err}");
+        assert!(leftovers(dir.path()).is_empty());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn write_atomic_refuses_symlinks_and_devices() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let target = dir.path().join("precious.txt");
+        fs::write(&target, b"keep me").expect("write");
+        let link = dir.path().join("out.parquet");
+        std::os::unix::fs::symlink(&target, &link).expect("symlink");
+        let err = write_atomic(&link, b"new").expect_err("a symlink is refused");
+        assert!(matches!(&err, TriangulationError::UnsafeOutput { path, .. } if path == &link), "{err}");
+        assert!(err.to_string().contains("symbolic link"), "{err}");
+        assert!(fs::symlink_metadata(&link).expect("link").file_type().is_symlink());
+        assert_eq!(fs::read(&target).expect("read"), b"keep me");
+        let err = write_atomic(Path::new("/dev/null"), b"x").expect_err("a device is refused");
+        assert!(err.to_string().contains("not a regular file"), "{err}");
+        assert!(leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn write_atomic_removes_its_temporary_file_on_error() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let out = dir.path().join("out.json");
+        let err = write_atomic_with(&out, b"x", &|| fs::create_dir(&out).expect("mkdir"))
+            .expect_err("the target turned into a directory before the rename");
+        assert!(matches!(err, TriangulationError::UnsafeOutput { .. }), "{err}");
+        assert_eq!(leftovers(dir.path()), Vec::<String>::new());
+    }
 }

@@ -1,13 +1,14 @@
 //! `trihands triangulate <take-dir | annotation.json | manifest> --out <dir> [--shard i/n]`: multi-view hand
 //! triangulation of one take or of every take of a manifest (one path per line), in parallel, skipping takes
-//! whose outputs already exist. Writes `<take>.parquet` and `<take>.summary.json` per take and a
-//! `run_summary*.json`; a take that fails is listed there and does not stop the others.
+//! whose outputs are already complete. Writes `<take>.parquet` and `<take>.summary.json` per take and a
+//! `run_summary*.json`. Takes that share an output name are refused before anything runs; a failed take
+//! makes the run exit non-zero (see `--keep-going`).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use trihands_triangulation::batch::{Shard, TakeStatus, run_takes};
+use trihands_triangulation::batch::{RunOptions, Shard, TakeStatus, run_takes_with};
 use trihands_triangulation::io::{expand_inputs, write_trihands_take};
 use trihands_triangulation::pipeline::TakeConfig;
 use trihands_triangulation::select::InlierCounting;
@@ -26,6 +27,11 @@ enum Counting {
 
 /// Arguments of `trihands triangulate`.
 #[derive(clap::Args, Debug)]
+#[command(after_help = "Exit status: 0 when no take failed. A failed take stops the run (takes not yet started \
+are not run) and the exit status is 1, with the failures listed on stderr and in run_summary*.json. With \
+--keep-going every take is processed and the exit status is 0 when at least one take is done or was already \
+done, 1 when every take failed. A take counts as done on a re-run only when its summary.json and its parquet \
+exist and the parquet's row count matches the summary; otherwise it is triangulated again.")]
 pub struct TriangulateArgs {
     /// A trihands take directory (take.json + keypoints.jsonl [+ poses.jsonl]), an Ego-Exo4D hand annotation
     /// JSON (…/hand/annotation/<take_uid>.json), or a manifest listing such paths one per line.
@@ -36,6 +42,9 @@ pub struct TriangulateArgs {
     /// Process only shard i of n (take k of the manifest belongs to shard k mod n), e.g. `--shard 3/16`.
     #[arg(long)]
     shard: Option<String>,
+    /// Keep processing the other takes after a take fails; exit 0 unless every take failed.
+    #[arg(long)]
+    keep_going: bool,
     /// A JSON file with the full pipeline configuration (`TakeConfig`); the flags below override it.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -107,7 +116,8 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} takes  {elapsed_precise}  {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let summary = run_takes(&inputs, out, shard, &cfg, &|t| {
+    let options = RunOptions { keep_going: args.keep_going };
+    let summary = run_takes_with(&inputs, out, shard, &cfg, options, &|t| {
         bar.set_message(t.name.clone());
         bar.inc(1);
     })?;
@@ -119,14 +129,29 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
             }
             TakeStatus::Skipped => println!("{}: already done, skipped", t.name),
             TakeStatus::Failed { error } => eprintln!("{}: FAILED: {error}", t.name),
+            TakeStatus::NotRun => println!("{}: not run (an earlier take failed; --keep-going runs it)", t.name),
         }
     }
+    let not_run = if summary.not_run > 0 { format!(", {} not run", summary.not_run) } else { String::new() };
     println!(
-        "{} done, {} skipped, {} failed; outputs in {}",
+        "{} done, {} skipped, {} failed{not_run}; outputs in {}",
         summary.done,
         summary.skipped,
         summary.failed,
         out.display()
     );
+    if summary.failed > 0 {
+        eprintln!("{} take(s) failed:", summary.failed);
+        for (name, error) in summary.failures() {
+            eprintln!("  {name}: {error}");
+        }
+    }
+    if !summary.success() {
+        let why = if summary.keep_going { "every take failed" } else { "a take failed (--keep-going runs the rest)" };
+        anyhow::bail!("{why}; see {}", out.display());
+    }
+    if summary.failed > 0 {
+        eprintln!("continuing past the failures (--keep-going)");
+    }
     Ok(())
 }
