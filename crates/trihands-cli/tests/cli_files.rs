@@ -1,5 +1,5 @@
-//! What `trihands` promises about your files (issue 19): `triangulate` exits non-zero when takes fail and
-//! refuses duplicate take names.
+//! What `trihands` promises about your files (issue 19): `policy train --out` never destroys what trihands
+//! did not write, and `triangulate` exits non-zero when takes fail and refuses duplicate take names.
 
 use std::fs;
 use std::path::Path;
@@ -26,6 +26,80 @@ fn failure(args: &[&str]) -> String {
 
 fn s(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
+}
+
+fn hidden(dir: &Path) -> Vec<String> {
+    fs::read_dir(dir)
+        .expect("read dir")
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect()
+}
+
+const TRAIN: [&str; 10] = ["policy", "train", "--steps", "1", "--batch", "2", "--ckpt-every", "0", "--val-every", "0"];
+
+fn train(out: &Path, extra: &[&str]) -> Output {
+    let mut args: Vec<&str> = TRAIN.to_vec();
+    args.extend(["--out", s(out)]);
+    args.extend(extra);
+    trihands(&args)
+}
+
+#[test]
+fn policy_train_never_destroys_what_trihands_did_not_write() {
+    let root = tempfile::tempdir().expect("tmp");
+    // A folder of the user's: refused, untouched.
+    let user = root.path().join("results");
+    fs::create_dir(&user).expect("mkdir");
+    fs::write(user.join("thesis.tex"), b"mine").expect("write");
+    for extra in [&[][..], &["--force"][..]] {
+        let out = train(&user, extra);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("not a trihands checkpoint"), "{err}");
+        assert_eq!(fs::read(user.join("thesis.tex")).expect("kept"), b"mine");
+        assert_eq!(fs::read_dir(&user).expect("dir").count(), 1);
+    }
+    // A file: refused, not moved aside.
+    let file = root.path().join("weights.bin");
+    fs::write(&file, b"a file").expect("write");
+    let out = train(&file, &["--force"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("is a file"));
+    assert_eq!(fs::read(&file).expect("kept"), b"a file");
+    assert_eq!(hidden(root.path()), Vec::<String>::new());
+
+    // A trihands checkpoint: written with its manifest; replaced only with --force.
+    let ck = root.path().join("ck");
+    let out = train(&ck, &[]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["trihands_checkpoint.json", "model.bpk", "config.json", "loss.csv", "validation.csv", "loss.png"] {
+        assert!(ck.join(f).is_file(), "{f}");
+    }
+    let out = train(&ck, &[]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--force"), "{err}");
+    let out = train(&ck, &["--force"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // Continuing the run in its own folder needs no --force.
+    let out = train(&ck, &["--resume", s(&ck)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // A checkpoint holding someone else's file is not replaced, even with --force.
+    fs::write(ck.join("notes.md"), b"mine").expect("write");
+    let out = train(&ck, &["--force"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("notes.md"), "{err}");
+    assert!(ck.join("notes.md").is_file());
+    assert_eq!(hidden(root.path()), Vec::<String>::new());
+
+    // A flipped byte in the weights is caught by `policy act`, naming the file.
+    fs::remove_file(ck.join("notes.md")).expect("rm");
+    let w = ck.join("model.bpk");
+    let mut bytes = fs::read(&w).expect("read");
+    let k = bytes.len() / 3;
+    bytes[k] ^= 0x10;
+    fs::write(&w, bytes).expect("write");
+    let err = failure(&["policy", "act", "--checkpoint", s(&ck), "--repeats", "1"]);
+    assert!(err.contains("model.bpk") && err.contains("checksum mismatch"), "{err}");
 }
 
 #[test]

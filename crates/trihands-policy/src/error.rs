@@ -35,6 +35,35 @@ pub enum PolicyError {
         /// What went wrong.
         message: String,
     },
+    /// An output path that trihands refuses to write or replace (nothing was changed): a symlink or special
+    /// file, or a folder that is not a trihands checkpoint.
+    #[error("refusing to write {path}: {reason}")]
+    OutputRefused {
+        /// The output path.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// A folder given as a checkpoint lacks a valid `trihands_checkpoint.json` manifest.
+    #[error("{path} is not a trihands checkpoint: {reason}")]
+    NotACheckpoint {
+        /// The folder.
+        path: PathBuf,
+        /// What is missing or wrong.
+        reason: String,
+    },
+    /// A checkpoint file whose SHA-256 differs from the one in the checkpoint's manifest.
+    #[error(
+        "{path}: checksum mismatch (SHA-256 {found}, the checkpoint manifest says {expected}); the file is corrupt or was changed"
+    )]
+    Checksum {
+        /// The file.
+        path: PathBuf,
+        /// SHA-256 (hex) recorded in the manifest.
+        expected: String,
+        /// SHA-256 (hex) of the file now.
+        found: String,
+    },
     /// A device name that this build does not know (or whose backend feature is off).
     #[error(
         "unknown or unavailable device `{0}` (known: flex, ndarray [feature ndarray], wgpu [feature wgpu], cuda[:N] [feature cuda])"

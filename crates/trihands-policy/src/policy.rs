@@ -10,7 +10,7 @@ use crate::config::{Embodiment, PolicyConfig};
 use crate::error::{PolicyError, Result};
 use crate::flow;
 use crate::model::PolicyModel;
-use crate::train::{CONFIG_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json};
+use crate::train::{CONFIG_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json, verify_checkpoint};
 
 /// A chunk of predicted actions, row-major `[batch, horizon, dim]`, denormalised.
 #[derive(Clone, Debug, PartialEq)]
@@ -62,8 +62,11 @@ impl Policy {
         Self::new(t.model.valid(), t.stats.clone(), &device)
     }
 
-    /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`].
+    /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`], after checking the SHA-256 of the
+    /// files it reads against the checkpoint's manifest (a mismatch is [`PolicyError::Checksum`] naming the
+    /// file).
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        verify_checkpoint(dir, &[CONFIG_FILE, STATS_FILE, WEIGHTS_FILE])?;
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
         let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
         let wpath = dir.join(WEIGHTS_FILE);

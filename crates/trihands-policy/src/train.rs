@@ -9,9 +9,21 @@
 //! All randomness of step `s` (batch sampling, noise, flow times) comes from
 //! `ChaCha8Rng::seed_from_u64(seed)` on stream `s`, so a resumed run draws exactly what the
 //! uninterrupted run would have drawn.
+//!
+//! # Checkpoints
+//!
+//! A checkpoint is a folder with [`CONFIG_FILE`], [`STATS_FILE`], [`STATE_FILE`], [`WEIGHTS_FILE`],
+//! [`OPTIM_FILE`] and the manifest [`MANIFEST_FILE`] (format name, version, step and the SHA-256 of every
+//! other file), written last. [`Trainer::save_checkpoint`] builds it in a hidden sibling folder
+//! (`.<name>.tmp-…`) and renames it into place; it replaces only a folder that is a trihands checkpoint
+//! ([`inspect_checkpoint_target`]) and refuses anything else. [`Trainer::resume`] and
+//! [`Policy::load`](crate::Policy::load) verify the checksums of the files they read first
+//! ([`verify_checkpoint`]) and name the file that does not match.
 
+use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -19,6 +31,7 @@ use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 use crate::batch::{PolicyStats, TrainBatch};
 use crate::config::{Embodiment, PolicyConfig, Variant};
@@ -79,6 +92,25 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Checks the settings that would otherwise panic or train on nonsense: a batch of at least one sample,
+    /// finite non-negative learning rates, a finite clip norm and human weight.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(PolicyError::Config(m));
+        if self.batch_size == 0 {
+            return bad("batch_size must be at least 1".into());
+        }
+        for (name, v) in [("lr_vision", self.lr_vision), ("lr_rest", self.lr_rest), ("human_weight", self.human_weight)]
+        {
+            if !v.is_finite() || v < 0.0 {
+                return bad(format!("{name} must be finite and ≥ 0, got {v}"));
+            }
+        }
+        if !self.clip_norm.is_finite() || !self.min_lr_ratio.is_finite() {
+            return bad(format!("clip_norm {} and min_lr_ratio {} must be finite", self.clip_norm, self.min_lr_ratio));
+        }
+        Ok(())
+    }
+
     /// Warmup + cosine factor in `[min_lr_ratio, 1]` for step `s` (0-based).
     pub fn lr_factor(&self, s: usize) -> f64 {
         if s < self.warmup_steps {
@@ -257,6 +289,7 @@ pub fn flow_losses(
 impl Trainer {
     /// A fresh trainer: seeds the device, allocates the model on `device.autodiff()`.
     pub fn new(config: PolicyConfig, train: TrainConfig, stats: PolicyStats, device: &Device) -> Result<Self> {
+        train.validate()?;
         let device = device.clone().autodiff();
         let model = PolicyModel::new_seeded(&config, train.seed, &device)?;
         Ok(Self { model, optim: optimizer(&train), step: 0, config, train, stats, history: Vec::new(), device })
@@ -340,17 +373,27 @@ impl Trainer {
         validation_loss(&self.model.valid(), batches, &self.stats, seed, &self.device.clone().inner())
     }
 
-    /// Writes config, weights, optimizer state, statistics and history to `dir` atomically
-    /// (a sibling temporary folder renamed into place).
+    /// Writes config, weights, optimizer state, statistics, history and the checksum manifest to `dir`
+    /// atomically (a hidden sibling folder renamed into place). `dir` may be absent, an empty folder or a
+    /// trihands checkpoint (which is replaced); anything else is refused with
+    /// [`PolicyError::OutputRefused`] and left untouched. The hidden temporary and old folders are removed
+    /// on every exit path; if the final rename fails, the previous checkpoint is put back.
     pub fn save_checkpoint(&self, dir: &Path) -> Result<()> {
+        self.save_checkpoint_with(dir, &|| {})
+    }
+
+    /// [`Trainer::save_checkpoint`] with a hook run after the new checkpoint is complete and before it is
+    /// swapped in (tests use it to make the swap fail).
+    fn save_checkpoint_with(&self, dir: &Path, before_swap: &dyn Fn()) -> Result<()> {
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let target = inspect_checkpoint_target(dir)?;
         let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
         fs::create_dir_all(parent).map_err(|e| PolicyError::io(parent, e))?;
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
-        let tmp = parent.join(format!(".{name}.tmp-{}-{}", std::process::id(), self.step));
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
-        }
-        fs::create_dir_all(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let tmp = parent.join(format!(".{name}.tmp-{}-{}-{n}", std::process::id(), self.step));
+        fs::create_dir(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+        let tmp_guard = RemoveOnDrop(Some(tmp.clone()));
         write_json(&tmp.join(CONFIG_FILE), &self.config)?;
         write_json(&tmp.join(STATS_FILE), &self.stats)?;
         let state = TrainState { train: self.train.clone(), step: self.step, history: self.history.clone() };
@@ -362,19 +405,49 @@ impl Trainer {
             .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
         let opath = tmp.join(OPTIM_FILE);
         self.optim.save(&opath).map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })?;
-        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
-        if dir.exists() {
-            fs::rename(dir, &old).map_err(|e| PolicyError::io(dir, e))?;
+        let mut files = BTreeMap::new();
+        for f in CHECKPOINT_FILES {
+            files.insert(f.to_string(), sha256_file(&tmp.join(f))?);
         }
-        fs::rename(&tmp, dir).map_err(|e| PolicyError::io(dir, e))?;
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(|e| PolicyError::io(&old, e))?;
+        let manifest = CheckpointManifest {
+            format: CHECKPOINT_FORMAT.into(),
+            version: CHECKPOINT_VERSION,
+            step: self.step,
+            files,
+        };
+        write_json(&tmp.join(MANIFEST_FILE), &manifest)?;
+        before_swap();
+        match target {
+            // rename(2) replaces an empty directory.
+            CheckpointTarget::Absent | CheckpointTarget::EmptyDir => {
+                fs::rename(&tmp, dir).map_err(|e| PolicyError::io(dir, e))?;
+            }
+            CheckpointTarget::Checkpoint => {
+                let old = parent.join(format!(".{name}.old-{}-{n}", std::process::id()));
+                fs::rename(dir, &old).map_err(|e| PolicyError::io(dir, e))?;
+                if let Err(e) = fs::rename(&tmp, dir) {
+                    return Err(match fs::rename(&old, dir) {
+                        Ok(()) => PolicyError::io(dir, e),
+                        Err(back) => PolicyError::Io {
+                            path: dir.to_path_buf(),
+                            source: std::io::Error::new(
+                                e.kind(),
+                                format!("{e}; the previous checkpoint is in {} ({back})", old.display()),
+                            ),
+                        },
+                    });
+                }
+                fs::remove_dir_all(&old).map_err(|e| PolicyError::io(&old, e))?;
+            }
         }
+        tmp_guard.disarm();
         Ok(())
     }
 
-    /// Restores a trainer from [`Trainer::save_checkpoint`]'s folder.
+    /// Restores a trainer from [`Trainer::save_checkpoint`]'s folder, after verifying the checksums of
+    /// every file of its manifest.
     pub fn resume(dir: &Path, device: &Device) -> Result<Self> {
+        verify_checkpoint(dir, &CHECKPOINT_FILES)?;
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
         let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
         let state: TrainState = read_json(&dir.join(STATE_FILE))?;
@@ -451,15 +524,210 @@ pub const WEIGHTS_FILE: &str = "model.bpk";
 /// Optimizer state (burnpack) of a checkpoint.
 pub const OPTIM_FILE: &str = "optim.bpk";
 
-/// Writes `bytes` to `path` through a temporary file in the same folder.
+/// Manifest of a checkpoint folder (format, version, SHA-256 of the other files), written last.
+pub const MANIFEST_FILE: &str = "trihands_checkpoint.json";
+/// The `format` field of [`MANIFEST_FILE`].
+pub const CHECKPOINT_FORMAT: &str = "trihands-checkpoint";
+/// The `version` field of [`MANIFEST_FILE`] this build writes and reads.
+pub const CHECKPOINT_VERSION: u32 = 1;
+/// The files of a checkpoint that its manifest checksums.
+pub const CHECKPOINT_FILES: [&str; 5] = [CONFIG_FILE, STATS_FILE, STATE_FILE, WEIGHTS_FILE, OPTIM_FILE];
+/// Files that trihands writes into a checkpoint folder after saving it (loss and validation curves). They
+/// are not checksummed, and replacing the checkpoint removes them with it.
+pub const AUXILIARY_FILES: [&str; 3] = ["loss.csv", "validation.csv", "loss.png"];
+
+/// The contents of [`MANIFEST_FILE`].
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CheckpointManifest {
+    /// Always [`CHECKPOINT_FORMAT`].
+    pub format: String,
+    /// [`CHECKPOINT_VERSION`].
+    pub version: u32,
+    /// Training steps done when it was written.
+    pub step: usize,
+    /// File name → SHA-256 (lower-case hex) of each file of [`CHECKPOINT_FILES`].
+    pub files: BTreeMap<String, String>,
+}
+
+/// What an output path of [`Trainer::save_checkpoint`] holds now.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CheckpointTarget {
+    /// Nothing.
+    Absent,
+    /// An empty folder.
+    EmptyDir,
+    /// A trihands checkpoint (a valid manifest, or an older manifest-less checkpoint holding only trihands'
+    /// checkpoint files) with no other files in it.
+    Checkpoint,
+}
+
+fn refused(path: &Path, reason: impl Into<String>) -> PolicyError {
+    PolicyError::OutputRefused { path: path.to_path_buf(), reason: reason.into() }
+}
+
+/// Inspects `dir` as a checkpoint output. Refuses ([`PolicyError::OutputRefused`]) a symlink, a file or any
+/// other non-folder, and a folder that is not a trihands checkpoint or that also holds files trihands did
+/// not write there ([`CHECKPOINT_FILES`], [`MANIFEST_FILE`], [`AUXILIARY_FILES`]).
+pub fn inspect_checkpoint_target(dir: &Path) -> Result<CheckpointTarget> {
+    let meta = match fs::symlink_metadata(dir) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(CheckpointTarget::Absent),
+        Err(e) => return Err(PolicyError::io(dir, e)),
+    };
+    let t = meta.file_type();
+    if t.is_symlink() {
+        return Err(refused(dir, "it is a symbolic link; give the real folder"));
+    }
+    if !t.is_dir() {
+        return Err(refused(dir, "it is a file, not a checkpoint folder; nothing was changed"));
+    }
+    let mut names = Vec::new();
+    for entry in fs::read_dir(dir).map_err(|e| PolicyError::io(dir, e))? {
+        let entry = entry.map_err(|e| PolicyError::io(dir, e))?;
+        let is_file = entry.file_type().map_err(|e| PolicyError::io(entry.path(), e))?.is_file();
+        names.push((entry.file_name().to_string_lossy().into_owned(), is_file));
+    }
+    if names.is_empty() {
+        return Ok(CheckpointTarget::EmptyDir);
+    }
+    let has = |n: &str| names.iter().any(|(m, f)| *f && m == n);
+    if has(MANIFEST_FILE) {
+        let manifest: CheckpointManifest = read_json(&dir.join(MANIFEST_FILE)).map_err(|e| {
+            refused(
+                dir,
+                format!("its {MANIFEST_FILE} is not a trihands checkpoint manifest ({e}); nothing was changed"),
+            )
+        })?;
+        if manifest.format != CHECKPOINT_FORMAT {
+            return Err(refused(
+                dir,
+                format!("{MANIFEST_FILE} names format {:?}; nothing was changed", manifest.format),
+            ));
+        }
+    } else if !(has(CONFIG_FILE) && has(WEIGHTS_FILE)) {
+        return Err(refused(
+            dir,
+            format!("it exists and is not a trihands checkpoint (no {MANIFEST_FILE}); nothing was changed"),
+        ));
+    }
+    let ours = |n: &str| n == MANIFEST_FILE || CHECKPOINT_FILES.contains(&n) || AUXILIARY_FILES.contains(&n);
+    if let Some((foreign, _)) = names.iter().find(|(n, f)| !*f || !ours(n)) {
+        return Err(refused(
+            dir,
+            format!(
+                "it is a trihands checkpoint but also holds {foreign:?}, which trihands did not write; nothing was changed"
+            ),
+        ));
+    }
+    Ok(CheckpointTarget::Checkpoint)
+}
+
+/// SHA-256 (lower-case hex) of a file.
+pub fn sha256_file(path: &Path) -> Result<String> {
+    let mut f = fs::File::open(path).map_err(|e| PolicyError::io(path, e))?;
+    let mut h = Sha256::new();
+    std::io::copy(&mut f, &mut h).map_err(|e| PolicyError::io(path, e))?;
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Reads `dir`'s manifest and checks the SHA-256 of each file of `needed` (each must be listed). Errors:
+/// [`PolicyError::NotACheckpoint`] for a missing or foreign manifest, [`PolicyError::Checksum`] naming the
+/// first file that does not match.
+pub fn verify_checkpoint(dir: &Path, needed: &[&str]) -> Result<CheckpointManifest> {
+    let not = |reason: String| PolicyError::NotACheckpoint { path: dir.to_path_buf(), reason };
+    let mpath = dir.join(MANIFEST_FILE);
+    if !mpath.is_file() {
+        return Err(if dir.is_dir() {
+            not(format!("no {MANIFEST_FILE} (written by an older trihands, or not a checkpoint); train it again"))
+        } else {
+            not("no such folder".into())
+        });
+    }
+    let manifest: CheckpointManifest = read_json(&mpath)?;
+    if manifest.format != CHECKPOINT_FORMAT || manifest.version != CHECKPOINT_VERSION {
+        return Err(not(format!(
+            "{MANIFEST_FILE} is format {:?} version {}, this build reads {CHECKPOINT_FORMAT:?} version {CHECKPOINT_VERSION}",
+            manifest.format, manifest.version
+        )));
+    }
+    for name in needed {
+        let expected = manifest.files.get(*name).ok_or_else(|| not(format!("{MANIFEST_FILE} does not list {name}")))?;
+        let path = dir.join(name);
+        let found = sha256_file(&path)?;
+        if &found != expected {
+            return Err(PolicyError::Checksum { path, expected: expected.clone(), found });
+        }
+    }
+    Ok(manifest)
+}
+
+/// Removes a folder when dropped (error and panic paths), unless disarmed.
+struct RemoveOnDrop(Option<PathBuf>);
+
+impl RemoveOnDrop {
+    fn disarm(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        if let Some(p) = self.0.take() {
+            let _ = fs::remove_dir_all(p);
+        }
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder, then a rename. A `path` that exists
+/// and is not a regular file (a symlink, folder, device …) is refused with [`PolicyError::OutputRefused`];
+/// the temporary file is removed on every error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, bytes, &|| {})
+}
+
+fn check_output_file(path: &Path) -> Result<()> {
+    let meta = match fs::symlink_metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(PolicyError::io(path, e)),
+    };
+    let t = meta.file_type();
+    if t.is_symlink() {
+        Err(refused(path, "it is a symbolic link (trihands does not write through or replace links)"))
+    } else if t.is_dir() {
+        Err(refused(path, "it is a directory"))
+    } else if !t.is_file() {
+        Err(refused(path, "it is not a regular file (a device, FIFO or socket)"))
+    } else {
+        Ok(())
+    }
+}
+
+fn write_atomic_with(path: &Path, bytes: &[u8], before_rename: &dyn Fn()) -> Result<()> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    check_output_file(path)?;
     let tmp: PathBuf = {
-        let mut n = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
-        n.push(format!(".tmp-{}", std::process::id()));
+        let mut n = std::ffi::OsString::from(".");
+        n.push(path.file_name().unwrap_or_default());
+        n.push(format!(".tmp-{}-{}", std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed)));
         path.with_file_name(n)
     };
-    fs::write(&tmp, bytes).map_err(|e| PolicyError::io(&tmp, e))?;
-    fs::rename(&tmp, path).map_err(|e| PolicyError::io(path, e))
+    let mut created = false;
+    let result = (|| {
+        use std::io::Write;
+        let mut f =
+            fs::OpenOptions::new().write(true).create_new(true).open(&tmp).map_err(|e| PolicyError::io(&tmp, e))?;
+        created = true;
+        f.write_all(bytes).map_err(|e| PolicyError::io(&tmp, e))?;
+        drop(f);
+        before_rename();
+        check_output_file(path)?;
+        fs::rename(&tmp, path).map_err(|e| PolicyError::io(path, e))
+    })();
+    if result.is_err() && created {
+        let _ = fs::remove_file(&tmp);
+    }
+    result
 }
 
 fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
@@ -471,4 +739,66 @@ fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<()> {
 pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
     let s = fs::read_to_string(path).map_err(|e| PolicyError::io(path, e))?;
     serde_json::from_str(&s).map_err(|e| PolicyError::Json { path: path.into(), source: e })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trainer() -> Trainer {
+        let c = PolicyConfig::tiny();
+        let stats = PolicyStats::identity(&c);
+        let t = TrainConfig { steps: 2, batch_size: 2, ..TrainConfig::default() };
+        Trainer::new(c, t, stats, &Device::flex()).expect("trainer")
+    }
+
+    fn hidden(dir: &Path) -> Vec<PathBuf> {
+        fs::read_dir(dir)
+            .expect("read dir")
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+            .map(|e| e.path())
+            .collect()
+    }
+
+    #[test]
+    fn a_failed_swap_removes_the_temporary_folder_and_keeps_the_previous_checkpoint() {
+        let root = tempfile::tempdir().expect("tmp");
+        let mut t = trainer();
+        // Nothing there yet, and a file appears at the output before the rename: the rename fails.
+        let ck = root.path().join("ck");
+        let err = t
+            .save_checkpoint_with(&ck, &|| fs::write(&ck, b"someone else's").expect("write"))
+            .expect_err("renaming a folder over a file fails");
+        assert!(matches!(err, PolicyError::Io { .. }), "{err}");
+        assert_eq!(fs::read(&ck).expect("kept"), b"someone else's");
+        assert_eq!(hidden(root.path()), Vec::<PathBuf>::new());
+        fs::remove_file(&ck).expect("rm");
+        // Replacing a checkpoint whose new version vanished before the swap: the old one is put back.
+        t.save_checkpoint(&ck).expect("save");
+        t.step = 5;
+        let parent = root.path().to_path_buf();
+        let err = t
+            .save_checkpoint_with(&ck, &|| {
+                for p in hidden(&parent) {
+                    fs::remove_dir_all(p).expect("rm tmp");
+                }
+            })
+            .expect_err("the new checkpoint is gone");
+        assert!(matches!(err, PolicyError::Io { .. }), "{err}");
+        let manifest: CheckpointManifest = read_json(&ck.join(MANIFEST_FILE)).expect("old checkpoint back");
+        assert_eq!(manifest.step, 0);
+        verify_checkpoint(&ck, &CHECKPOINT_FILES).expect("intact");
+        assert_eq!(hidden(root.path()), Vec::<PathBuf>::new());
+    }
+
+    #[test]
+    fn write_atomic_removes_its_temporary_file_on_error() {
+        let root = tempfile::tempdir().expect("tmp");
+        let out = root.path().join("loss.csv");
+        let err = write_atomic_with(&out, b"x", &|| fs::create_dir(&out).expect("mkdir"))
+            .expect_err("the target turned into a directory");
+        assert!(matches!(err, PolicyError::OutputRefused { .. }), "{err}");
+        assert_eq!(hidden(root.path()), Vec::<PathBuf>::new());
+    }
 }

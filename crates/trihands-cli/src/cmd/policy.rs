@@ -6,12 +6,12 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use trihands_policy::config::{EgoBridgeConfig, PAPER_TOTAL_PARAMS};
 use trihands_policy::device::parse_device;
 use trihands_policy::synthetic::SyntheticTask;
-use trihands_policy::train::{StepLog, step_rng};
+use trihands_policy::train::{CheckpointTarget, StepLog, inspect_checkpoint_target, step_rng};
 use trihands_policy::{Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer, Variant};
 
 /// Arguments of `trihands policy`.
@@ -35,10 +35,18 @@ pub enum PolicyCommand {
         variant: String,
     },
     /// Train on the synthetic task (cotraining unless --robot-only), writing checkpoints.
+    ///
+    /// --out must be absent, an empty folder, or a trihands checkpoint (replaced only with --force, or when
+    /// it is the --resume folder). A file, a symlink, or a folder that is not a trihands checkpoint (or that
+    /// holds files trihands did not write) is refused before training starts, and nothing is changed.
     Train {
-        /// Checkpoint folder (written atomically; also gets loss.csv and loss.png).
+        /// Checkpoint folder (written atomically with a checksum manifest; also gets loss.csv, validation.csv
+        /// and loss.png).
         #[arg(long)]
         out: PathBuf,
+        /// Replace an existing trihands checkpoint at --out.
+        #[arg(long)]
+        force: bool,
         /// `tiny` or `paper`.
         #[arg(long, default_value = "tiny")]
         config: String,
@@ -146,6 +154,7 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
         }
         PolicyCommand::Train {
             out,
+            force,
             config,
             variant,
             steps,
@@ -159,6 +168,7 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
             resume,
             device,
         } => {
+            check_out(out, resume.as_deref(), *force)?;
             let dev = parse_device(device)?;
             let mut trainer = match resume {
                 Some(dir) => Trainer::resume(dir, &dev).with_context(|| format!("resuming from {}", dir.display()))?,
@@ -247,6 +257,19 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
     }
 }
 
+/// Refuses `--out` before any work when saving there would destroy something (see `policy train --help`).
+fn check_out(out: &Path, resume: Option<&Path>, force: bool) -> anyhow::Result<()> {
+    let target = inspect_checkpoint_target(out).context("--out")?;
+    let same = |a: &Path, b: &Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y);
+    if target == CheckpointTarget::Checkpoint && !force && !resume.is_some_and(|r| same(r, out)) {
+        bail!(
+            "--out {} is already a trihands checkpoint; pass --force to replace it, or --resume it to continue it",
+            out.display()
+        );
+    }
+    Ok(())
+}
+
 fn synthetic_stats(c: &PolicyConfig, task: &SyntheticTask) -> anyhow::Result<PolicyStats> {
     let batches: Vec<_> = [Embodiment::Human, Embodiment::Robot]
         .into_iter()
@@ -287,8 +310,7 @@ fn plot_losses(history: &[StepLog], path: &Path) -> anyhow::Result<()> {
             }
         }
     }
-    let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    let mut png = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut png, image::ImageFormat::Png).with_context(|| format!("encoding {}", path.display()))?;
+    super::write_atomic(path, png.get_ref())
 }

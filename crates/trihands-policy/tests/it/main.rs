@@ -1,5 +1,6 @@
 //! Integration tests of trihands-policy (one binary to keep link time low on CI).
 
+mod checkpoint_tests;
 mod common;
 mod egobridge_tests;
 mod flow_tests;
