@@ -1,5 +1,6 @@
 //! What `trihands` promises about your files (issue 19): `policy train --out` never destroys what trihands
-//! did not write, and `triangulate` exits non-zero when takes fail and refuses duplicate take names.
+//! did not write, `triangulate` exits non-zero when takes fail and refuses duplicate take names, and
+//! `robot replay` checks its file before bring-up.
 
 use std::fs;
 use std::path::Path;
@@ -146,4 +147,21 @@ fn triangulate_exit_codes_and_duplicate_names() {
     // The rule is documented.
     let help = ok(&["triangulate", "--help"]);
     assert!(help.contains("--keep-going") && help.contains("every take failed"), "{help}");
+}
+
+#[test]
+fn robot_replay_checks_the_file_before_bring_up() {
+    let root = tempfile::tempdir().expect("tmp");
+    let demo = root.path().join("demo.json");
+    ok(&["robot", "replay", "--zero", "v1-6-3", "--demo-seconds", "1", "--write-demo", s(&demo)]);
+    let text = fs::read_to_string(&demo).expect("demo");
+    let mut v: serde_json::Value = serde_json::from_str(&text).expect("json");
+    v["policy_rate_hz"] = serde_json::json!(0.0);
+    let bad = root.path().join("rate0.json");
+    fs::write(&bad, serde_json::to_string(&v).expect("json")).expect("write");
+    let out = failure(&["robot", "replay", "--zero", "v1-6-3", "--file", s(&bad)]);
+    assert!(out.contains("policy_rate_hz 0") && out.contains("rate0.json"), "{out}");
+    assert!(!out.contains("bring-up:"), "refused before the arm was brought up:\n{out}");
+    let run = ok(&["robot", "replay", "--zero", "v1-6-3", "--file", s(&demo)]);
+    assert!(run.contains("bring-up:"), "{run}");
 }

@@ -7,12 +7,21 @@
 //! 0x261–0x266 feedback, gripper enable `GripperCtrl(0, 1000, 0x01, 0)`, a wait for the firmware reply,
 //! and the switch to CAN-command / MOVE J. Every 200 Hz cycle then sends 0x151 (re-sent each cycle, as the
 //! SDK demos and the ROS node do), 0x155–0x157 and 0x159.
+//!
+//! **Validate before bring-up, disable on failure after it.** [`load_replay`] / [`validate_replay`] check a
+//! replay file (size, rates, finite values, step counts) before anything is sent.
+//! [`PiperDriver::bring_up_guarded`] returns an [`EnabledArm`] guard: dropping it without
+//! [`EnabledArm::shutdown`] (an early error return, or a panic unwinding through it) sends the shutdown
+//! frames (gripper disable, motors disable, standby), and a bring-up that fails part-way sends them too.
 
+use std::ops::{Deref, DerefMut};
+use std::path::Path;
 use std::time::Duration;
 
 use crate::bus::CanBus;
 use crate::clock::Clock;
 use crate::error::{Result, RobotError};
+use crate::executor::ReplayFile;
 use crate::kinematics::{DOF, Joints, ZeroConvention, check_finite};
 use crate::protocol::{
     ArmStatusCode, CanFrame, Command, ControlMode, DRIVER_STATUS_ENABLED, EmergencyStop, Feedback, FeedbackControlMode,
@@ -421,10 +430,163 @@ impl<B: CanBus, C: Clock> PiperDriver<B, C> {
         self.send(&Command::MotorEnable { motor: MotorSelect::Seven, enable: false })
     }
 
-    /// Clean shutdown: gripper disable, all motors disabled, control mode back to standby.
+    /// Clean shutdown: gripper disable, all motors disabled, control mode back to standby. Each frame is
+    /// tried even when an earlier one failed; the first error is returned.
     pub fn shutdown(&mut self) -> Result<()> {
-        self.send(&Command::Gripper { stroke_um: 0, effort_mnm: 0, code: GripperCode::Disable, set_zero: false })?;
-        self.disable()?;
-        self.set_mode(ControlMode::Standby, MoveMode::P)
+        let gripper =
+            self.send(&Command::Gripper { stroke_um: 0, effort_mnm: 0, code: GripperCode::Disable, set_zero: false });
+        let motors = self.disable();
+        let mode = self.set_mode(ControlMode::Standby, MoveMode::P);
+        gripper.and(motors).and(mode)
     }
+
+    /// [`PiperDriver::bring_up`], returning a guard that shuts the arm down when dropped (see
+    /// [`EnabledArm`]). If bring-up fails after enable commands may have been sent (timeout, firmware
+    /// mismatch, bus error), the shutdown frames are sent before the error is returned.
+    pub fn bring_up_guarded(&mut self) -> Result<(EnabledArm<'_, B, C>, BringUpReport)> {
+        match self.bring_up() {
+            Ok(report) => Ok((EnabledArm { driver: self, armed: true }, report)),
+            Err(e) => {
+                let _ = self.shutdown();
+                Err(e)
+            }
+        }
+    }
+}
+
+/// An enabled arm. It dereferences to its [`PiperDriver`]; [`EnabledArm::shutdown`] ends the session
+/// cleanly. Dropped any other way — an error returned with `?`, or a panic unwinding through its owner —
+/// it sends the shutdown frames (gripper disable, all motors disabled, standby), ignoring bus errors.
+#[derive(Debug)]
+pub struct EnabledArm<'a, B: CanBus, C: Clock> {
+    driver: &'a mut PiperDriver<B, C>,
+    armed: bool,
+}
+
+impl<B: CanBus, C: Clock> EnabledArm<'_, B, C> {
+    /// Clean shutdown ([`PiperDriver::shutdown`]); the guard then does nothing more.
+    pub fn shutdown(mut self) -> Result<()> {
+        self.armed = false;
+        self.driver.shutdown()
+    }
+}
+
+impl<B: CanBus, C: Clock> Deref for EnabledArm<'_, B, C> {
+    type Target = PiperDriver<B, C>;
+
+    fn deref(&self) -> &Self::Target {
+        self.driver
+    }
+}
+
+impl<B: CanBus, C: Clock> DerefMut for EnabledArm<'_, B, C> {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        self.driver
+    }
+}
+
+impl<B: CanBus, C: Clock> Drop for EnabledArm<'_, B, C> {
+    fn drop(&mut self) {
+        if self.armed {
+            let _ = self.driver.shutdown();
+        }
+    }
+}
+
+/// Bounds a replay file must satisfy before the arm is brought up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayLimits {
+    /// Largest file accepted by [`load_replay`] (bytes).
+    pub max_file_bytes: u64,
+    /// Most chunks.
+    pub max_chunks: usize,
+    /// Most steps in one chunk.
+    pub max_steps_per_chunk: usize,
+    /// Slowest step rate (Hz).
+    pub min_rate_hz: f64,
+    /// Fastest step rate (Hz); the executor's command loop runs at 200 Hz.
+    pub max_rate_hz: f64,
+    /// Largest |translation| component of any pose (m).
+    pub max_translation_m: f64,
+}
+
+impl Default for ReplayLimits {
+    fn default() -> Self {
+        Self {
+            max_file_bytes: 256 << 20,
+            max_chunks: 1_000_000,
+            max_steps_per_chunk: 10_000,
+            min_rate_hz: 1.0,
+            max_rate_hz: 200.0,
+            max_translation_m: 100.0,
+        }
+    }
+}
+
+/// Checks a replay before bring-up: `policy_rate_hz` finite and within the limits, at least one chunk and
+/// no empty chunk, sizes within the limits, every translation finite and bounded, every quaternion finite
+/// and normalisable. Errors are [`RobotError::InvalidInput`] naming the chunk and step.
+pub fn validate_replay(replay: &ReplayFile, limits: &ReplayLimits) -> Result<()> {
+    let bad = |m: String| Err(RobotError::InvalidInput(m));
+    let r = replay.policy_rate_hz;
+    if !r.is_finite() || r < limits.min_rate_hz || r > limits.max_rate_hz {
+        return bad(format!(
+            "policy_rate_hz {r} is outside {}–{} Hz (it must be a finite positive rate)",
+            limits.min_rate_hz, limits.max_rate_hz
+        ));
+    }
+    if replay.chunks.is_empty() {
+        return bad("the replay has no chunks".into());
+    }
+    if replay.chunks.len() > limits.max_chunks {
+        return bad(format!("{} chunks (at most {})", replay.chunks.len(), limits.max_chunks));
+    }
+    let check_pose = |what: &str, p: &crate::executor::PoseRecord| -> Result<()> {
+        if let Some(v) = p.translation_m.iter().find(|v| !v.is_finite() || v.abs() > limits.max_translation_m) {
+            return bad(format!(
+                "{what}: translation component {v} m is not finite or beyond {} m",
+                limits.max_translation_m
+            ));
+        }
+        if p.quat_wxyz.iter().any(|v| !v.is_finite()) {
+            return bad(format!("{what}: quaternion {:?} is not finite", p.quat_wxyz));
+        }
+        p.to_pose().map(|_| ()).map_err(|e| RobotError::InvalidInput(format!("{what}: {e}")))
+    };
+    check_pose("base_from_camera", &replay.base_from_camera)?;
+    for (c, chunk) in replay.chunks.iter().enumerate() {
+        if chunk.is_empty() {
+            return bad(format!("chunk {c} is empty"));
+        }
+        if chunk.len() > limits.max_steps_per_chunk {
+            return bad(format!("chunk {c} has {} steps (at most {})", chunk.len(), limits.max_steps_per_chunk));
+        }
+        for (k, step) in chunk.iter().enumerate() {
+            check_pose(&format!("chunk {c}, step {k}"), &step.camera_from_tcp)?;
+        }
+    }
+    Ok(())
+}
+
+/// Reads a replay file (refusing files over `limits.max_file_bytes` before reading them) and
+/// [`validate_replay`]s it; errors name the file.
+pub fn load_replay(path: &Path, limits: &ReplayLimits) -> Result<ReplayFile> {
+    let meta = std::fs::metadata(path).map_err(|source| RobotError::Io { path: path.to_path_buf(), source })?;
+    if !meta.is_file() {
+        return Err(RobotError::InvalidInput(format!("{}: not a regular file", path.display())));
+    }
+    if meta.len() > limits.max_file_bytes {
+        return Err(RobotError::InvalidInput(format!(
+            "{}: {} bytes, more than the {} bytes a replay file may have",
+            path.display(),
+            meta.len(),
+            limits.max_file_bytes
+        )));
+    }
+    let replay = ReplayFile::load(path)?;
+    validate_replay(&replay, limits).map_err(|e| match e {
+        RobotError::InvalidInput(m) => RobotError::InvalidInput(format!("{}: {m}", path.display())),
+        other => other,
+    })?;
+    Ok(replay)
 }

@@ -11,7 +11,7 @@ use trihands_geometry::Pose;
 use trihands_geometry::rotation::{piper_euler_from_rotation, rotation_from_piper_euler};
 use trihands_robot::bus::{CanBus, open_socketcan};
 use trihands_robot::clock::{Clock, SimClock, SystemClock};
-use trihands_robot::driver::{DriverConfig, PiperDriver};
+use trihands_robot::driver::{DriverConfig, PiperDriver, ReplayLimits, load_replay, validate_replay};
 use trihands_robot::executor::{ChunkExecutor, ExecutorConfig, ReplayFile, demo_base_from_camera, demo_replay};
 use trihands_robot::kinematics::{HOME, READY};
 use trihands_robot::sim::{LockstepArm, SimConfig, SimulatedPiper, spawn_realtime};
@@ -84,6 +84,10 @@ enum RobotCommand {
         seed: Option<Vec<f64>>,
     },
     /// Replay a recorded chunk file on the simulated arm, or on a real bus with --can.
+    ///
+    /// The file is checked before the arm is brought up (size, policy_rate_hz 1–200 Hz, finite poses, no
+    /// empty chunks). Once the arm is enabled, any error or panic sends the shutdown frames (gripper and
+    /// motors disabled).
     Replay {
         #[command(flatten)]
         model: ModelArgs,
@@ -174,12 +178,17 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
         }
         RobotCommand::Replay { model, file, demo_seconds, write_demo, can, realtime } => {
             let arm = model.model()?;
+            let limits = ReplayLimits::default();
             let replay = match file {
-                Some(path) => ReplayFile::load(path)?,
-                None => demo_replay(&arm, &demo_base_from_camera(), &READY, *demo_seconds, 30.0, 30, 15),
+                Some(path) => load_replay(path, &limits)?,
+                None => {
+                    let r = demo_replay(&arm, &demo_base_from_camera(), &READY, *demo_seconds, 30.0, 30, 15);
+                    validate_replay(&r, &limits)?;
+                    r
+                }
             };
             if let Some(path) = write_demo {
-                replay.save(path)?;
+                super::write_atomic(path, serde_json::to_string_pretty(&replay)?.as_bytes())?;
                 println!("wrote {}", path.display());
                 return Ok(());
             }
@@ -224,12 +233,15 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
     }
 }
 
+/// Brings the arm up and replays `replay`. Everything that can be checked is checked before bring-up; after
+/// it, the `EnabledArm` guard sends the shutdown frames on every error and on a panic.
 fn replay_on<B: CanBus, C: Clock>(
     mut driver: PiperDriver<B, C>,
     mut executor: ChunkExecutor,
     replay: &ReplayFile,
 ) -> anyhow::Result<()> {
-    let report = driver.bring_up()?;
+    let chunks = replay.action_chunks()?;
+    let (mut arm, report) = driver.bring_up_guarded()?;
     println!(
         "bring-up: firmware {:?}, zero {:?}, enabled after {:.3} s ({} enable commands)",
         report.firmware,
@@ -237,17 +249,16 @@ fn replay_on<B: CanBus, C: Clock>(
         report.enable_time.as_secs_f64(),
         report.enable_attempts
     );
-    let chunks = replay.action_chunks()?;
     let bar = ProgressBar::new(chunks.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} chunks {elapsed}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let wall = Instant::now();
-    let sim_start = driver.now();
+    let sim_start = arm.now();
     let mut result = Ok(());
     for chunk in &chunks {
-        if let Err(e) = executor.execute_chunk(&mut driver, chunk) {
+        if let Err(e) = executor.execute_chunk(&mut *arm, chunk) {
             result = Err(e);
             break;
         }
@@ -259,14 +270,14 @@ fn replay_on<B: CanBus, C: Clock>(
         "{} cycles of {:.1} ms in {:.2} s loop time ({:.2} s wall): lateness mean {:.1} us, p99 {:.1} us, max {:.1} us, {} overruns",
         timing.cycles,
         timing.period_s * 1e3,
-        (driver.now() - sim_start).as_secs_f64(),
+        (arm.now() - sim_start).as_secs_f64(),
         wall.elapsed().as_secs_f64(),
         timing.mean_late_s * 1e6,
         timing.p99_late_s * 1e6,
         timing.max_late_s * 1e6,
         timing.overruns
     );
-    let shutdown = driver.shutdown();
+    let shutdown = arm.shutdown();
     result?;
     shutdown?;
     Ok(())
