@@ -1,6 +1,6 @@
 //! What `trihands` promises about your files (issue 19): `policy train --out` never destroys what trihands
-//! did not write, `triangulate` exits non-zero when takes fail and refuses duplicate take names, and
-//! `robot replay` checks its file before bring-up.
+//! did not write, `triangulate` exits non-zero when takes fail and refuses duplicate take names, `robot replay`
+//! checks its file before bring-up, and command-line numbers are range-checked.
 
 use std::fs;
 use std::path::Path;
@@ -164,4 +164,38 @@ fn robot_replay_checks_the_file_before_bring_up() {
     assert!(!out.contains("bring-up:"), "refused before the arm was brought up:\n{out}");
     let run = ok(&["robot", "replay", "--zero", "v1-6-3", "--file", s(&demo)]);
     assert!(run.contains("bring-up:"), "{run}");
+}
+
+#[test]
+fn command_line_numbers_are_range_checked() {
+    let root = tempfile::tempdir().expect("tmp");
+    let out = root.path().join("o");
+    let o = s(&out);
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        // integers: zero and absurd sizes
+        (vec!["policy", "train", "--out", o, "--batch", "0"], "--batch"),
+        (vec!["policy", "train", "--out", o, "--batch", "100000000"], "--batch"),
+        (vec!["policy", "train", "--out", o, "--steps", "0"], "--steps"),
+        (vec!["policy", "act", "--repeats", "0"], "--repeats"),
+        (vec!["triangulate", "--make-synthetic", o, "--synthetic-frames", "1000000000"], "--synthetic-frames"),
+        (vec!["triangulate", "x", "--out", o, "--max-gap", "99999999999"], "--max-gap"),
+        (vec!["dataset", "plot-marginals", "--human", o, "--robot", o, "--out", o, "--bins", "0"], "--bins"),
+        (vec!["mano", "fit", o, "--model", o, "--out", o, "--pca", "46"], "--pca"),
+        // image sizes
+        (vec!["undistort", "--calib", o, "--camera", "c", "--fov", "90", "--size", "100000x100000", o, o], "--size"),
+        (vec!["undistort", "--calib", o, "--camera", "c", "--fov", "90", "--size", "0x10", o, o], "--size"),
+        // floats: NaN, infinities, out of range
+        (vec!["policy", "train", "--out", o, "--lr", "NaN"], "--lr"),
+        (vec!["undistort", "--calib", o, "--camera", "c", "--fov", "0", "--size", "10x10", o, o], "--fov"),
+        (vec!["robot", "replay", "--zero", "v1-6-3", "--demo-seconds", "1e9"], "--demo-seconds"),
+        (vec!["robot", "fk", "--zero", "v1-6-3", "--joints", "0,0,0,0,0,inf"], "--joints"),
+        (vec!["robot", "fk", "--zero", "v1-6-3", "--tcp-offset", "1e300", "--joints", "0,0,0,0,0,0"], "--tcp-offset"),
+        (vec!["triangulate", "x", "--out", o, "--delta-px=-1"], "--delta-px"),
+        (vec!["eval", "report", o, "--confidence", "1.5"], "--confidence"),
+    ];
+    for (args, flag) in cases {
+        let text = failure(&args);
+        assert!(text.contains("invalid value") && text.contains(flag), "{args:?}:\n{text}");
+        assert!(!out.exists(), "{args:?} wrote something");
+    }
 }

@@ -60,8 +60,8 @@ struct BuildOpts {
     /// Rotation representation.
     #[arg(long, value_enum, default_value = "6d")]
     rotation: RotationArg,
-    /// Chunk length H.
-    #[arg(long, default_value_t = 30)]
+    /// Chunk length H (1 to 1000).
+    #[arg(long, default_value_t = 30, value_parser = super::limits::usize_in(1, 1000))]
     horizon: usize,
     /// Episode-end handling.
     #[arg(long, value_enum, default_value = "pad")]
@@ -137,7 +137,7 @@ enum DatasetCommand {
         #[arg(long, default_value = "action")]
         pose_key: String,
         /// Smallest commanded-gripper change counted as open/close.
-        #[arg(long, default_value_t = 0.01)]
+        #[arg(long, default_value_t = 0.01, value_parser = super::limits::f64_in(0.0, false, 1.0))]
         grasp_threshold: f64,
         /// Source features to copy through (repeatable), e.g. observation.images.wrist; `video` features are
         /// decoded to PNG frames (lerobot's timestamp rule, 1e-4 s tolerance).
@@ -186,8 +186,8 @@ enum DatasetCommand {
         /// Output PNG (the panel data goes next to it with extension .json).
         #[arg(long)]
         out: PathBuf,
-        /// Histogram bins.
-        #[arg(long, default_value_t = 60)]
+        /// Histogram bins (1 to 10 000).
+        #[arg(long, default_value_t = 60, value_parser = super::limits::usize_in(1, 10_000))]
         bins: usize,
     },
     /// Print a summary of a LeRobot dataset (and its trihands metadata when present).

@@ -26,11 +26,16 @@ struct ReportArgs {
     #[arg(required = true)]
     rollouts: Vec<PathBuf>,
     /// Two-sided confidence level of every interval, in (0, 1).
-    #[arg(long, default_value_t = 0.95)]
+    #[arg(long, default_value_t = 0.95, value_parser = confidence_level)]
     confidence: f64,
     /// Also write the table as JSON to this file.
     #[arg(long, value_name = "OUT")]
     json: Option<PathBuf>,
+}
+
+fn confidence_level(s: &str) -> Result<f64, String> {
+    let v = super::limits::finite(s)?;
+    if v > 0.0 && v < 1.0 { Ok(v) } else { Err(format!("{v} is out of range (allowed: strictly between 0 and 1)")) }
 }
 
 /// Runs `trihands eval`.

@@ -45,7 +45,7 @@ enum ManoCommand {
         #[arg(long, value_enum)]
         side: Option<HandSide>,
         /// Fit the hand pose in the first K PCA components instead of 45 axis-angle values.
-        #[arg(long, value_name = "K")]
+        #[arg(long, value_name = "K", value_parser = super::limits::usize_in(1, 45))]
         pca: Option<usize>,
         /// Also fit the shape β.
         #[arg(long)]
@@ -57,7 +57,7 @@ enum ManoCommand {
         #[arg(long)]
         warm_start: bool,
         /// Maximum LM iterations per frame.
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, default_value_t = 50, value_parser = super::limits::usize_in(1, 100_000))]
         max_iterations: usize,
     },
     /// Load a model file and print what it holds.

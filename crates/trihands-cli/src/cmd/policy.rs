@@ -14,6 +14,13 @@ use trihands_policy::synthetic::SyntheticTask;
 use trihands_policy::train::{CheckpointTarget, StepLog, inspect_checkpoint_target, step_rng};
 use trihands_policy::{Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer, Variant};
 
+use super::limits::{f64_in, usize_in};
+
+/// Upper bound of `--steps`.
+const MAX_STEPS: usize = 10_000_000;
+/// Upper bound of `--batch` (per embodiment).
+const MAX_BATCH: usize = 4096;
+
 /// Arguments of `trihands policy`.
 #[derive(clap::Args, Debug)]
 pub struct PolicyArgs {
@@ -53,11 +60,11 @@ pub enum PolicyCommand {
         /// `separate`, `shared`, `cls` or `egobridge`.
         #[arg(long, default_value = "separate")]
         variant: String,
-        /// Optimisation steps.
-        #[arg(long, default_value_t = 300)]
+        /// Optimisation steps (1 to 10 000 000).
+        #[arg(long, default_value_t = 300, value_parser = usize_in(1, MAX_STEPS))]
         steps: usize,
-        /// Minibatch size per embodiment.
-        #[arg(long, default_value_t = 16)]
+        /// Minibatch size per embodiment (1 to 4096).
+        #[arg(long, default_value_t = 16, value_parser = usize_in(1, MAX_BATCH))]
         batch: usize,
         /// Train on robot data only (the other arm of every comparison).
         #[arg(long)]
@@ -65,11 +72,11 @@ pub enum PolicyCommand {
         /// Seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Peak LR of the vision tower.
-        #[arg(long, default_value_t = 3e-5)]
+        /// Peak LR of the vision tower (finite, 0 to 1).
+        #[arg(long, default_value_t = 3e-5, value_parser = f64_in(0.0, false, 1.0))]
         lr_vision: f64,
-        /// Peak LR of the rest.
-        #[arg(long, default_value_t = 3e-4)]
+        /// Peak LR of the rest (finite, 0 to 1).
+        #[arg(long, default_value_t = 3e-4, value_parser = f64_in(0.0, false, 1.0))]
         lr: f64,
         /// Save a checkpoint every this many steps (0: only at the end).
         #[arg(long, default_value_t = 100)]
@@ -98,8 +105,8 @@ pub enum PolicyCommand {
         /// Seed of the observation and the noise.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Timed repetitions.
-        #[arg(long, default_value_t = 5)]
+        /// Timed repetitions (1 to 100 000).
+        #[arg(long, default_value_t = 5, value_parser = usize_in(1, 100_000))]
         repeats: usize,
         /// `flex` (default), `ndarray`, `wgpu`, `cuda[:N]`.
         #[arg(long, default_value = "flex")]

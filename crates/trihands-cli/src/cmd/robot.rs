@@ -17,6 +17,8 @@ use trihands_robot::kinematics::{HOME, READY};
 use trihands_robot::sim::{LockstepArm, SimConfig, SimulatedPiper, spawn_realtime};
 use trihands_robot::{ArmModel, IkConfig, Joints, SafetyEnvelope, ZeroConvention, solve_tcp};
 
+use super::limits::{f64_in, finite};
+
 /// Arguments of `trihands robot`.
 #[derive(clap::Args, Debug)]
 pub struct RobotArgs {
@@ -48,8 +50,9 @@ struct ModelArgs {
     /// Firmware joint-zero convention of the arm (no default on purpose).
     #[arg(long, value_enum)]
     zero: Zero,
-    /// TCP offset along the flange z axis (m).
-    #[arg(long, default_value_t = trihands_robot::kinematics::DEFAULT_TCP_OFFSET_M)]
+    /// TCP offset along the flange z axis (m, −1 to 1).
+    #[arg(long, default_value_t = trihands_robot::kinematics::DEFAULT_TCP_OFFSET_M, allow_hyphen_values = true,
+          value_parser = f64_in(-1.0, false, 1.0))]
     tcp_offset: f64,
 }
 
@@ -66,7 +69,7 @@ enum RobotCommand {
         #[command(flatten)]
         model: ModelArgs,
         /// Six joint values in rad, comma separated.
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         joints: Vec<f64>,
     },
     /// Inverse kinematics for a TCP pose in the base frame.
@@ -74,13 +77,13 @@ enum RobotCommand {
         #[command(flatten)]
         model: ModelArgs,
         /// TCP position x,y,z (m).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         xyz: Vec<f64>,
         /// TCP orientation rx,ry,rz (deg, Piper convention R = Rz·Ry·Rx).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         rpy_deg: Vec<f64>,
         /// Warm start (rad, comma separated); default: the home pose.
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         seed: Option<Vec<f64>>,
     },
     /// Replay a recorded chunk file on the simulated arm, or on a real bus with --can.
@@ -94,8 +97,8 @@ enum RobotCommand {
         /// Replay file (JSON, see trihands_robot::executor::ReplayFile); default: a built-in demo.
         #[arg(long)]
         file: Option<PathBuf>,
-        /// Length of the built-in demo (s).
-        #[arg(long, default_value_t = 10.0)]
+        /// Length of the built-in demo (s, up to 3600).
+        #[arg(long, default_value_t = 10.0, value_parser = f64_in(0.0, true, 3600.0))]
         demo_seconds: f64,
         /// Write the built-in demo to this file and exit.
         #[arg(long)]
@@ -114,8 +117,8 @@ enum RobotCommand {
         /// SocketCAN interface (default: the simulated arm).
         #[arg(long)]
         can: Option<String>,
-        /// How long to monitor (s).
-        #[arg(long, default_value_t = 2.0)]
+        /// How long to monitor (s, up to 86400).
+        #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.0, true, 86_400.0))]
         seconds: f64,
     },
 }

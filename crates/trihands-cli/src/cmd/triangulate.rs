@@ -14,6 +14,8 @@ use trihands_triangulation::pipeline::TakeConfig;
 use trihands_triangulation::select::InlierCounting;
 use trihands_triangulation::synthetic::{SceneConfig, generate};
 
+use super::limits::{f64_in, usize_in};
+
 /// How the 95 % rule counts (see the trihands-triangulation crate docs).
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 enum Counting {
@@ -48,17 +50,17 @@ pub struct TriangulateArgs {
     /// A JSON file with the full pipeline configuration (`TakeConfig`); the flags below override it.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Huber scale δ in pixels.
-    #[arg(long)]
+    /// Huber scale δ in pixels (finite, > 0, up to 10 000).
+    #[arg(long, value_parser = f64_in(0.0, true, 10_000.0))]
     delta_px: Option<f64>,
-    /// Longest gap (frames) filled by linear interpolation; 0 disables filling.
-    #[arg(long)]
+    /// Longest gap (frames) filled by linear interpolation; 0 disables filling (up to 100 000).
+    #[arg(long, value_parser = usize_in(0, 100_000))]
     max_gap: Option<usize>,
-    /// Ignore keypoints with a confidence below this.
-    #[arg(long)]
+    /// Ignore keypoints with a confidence below this (0 to 1).
+    #[arg(long, value_parser = f64_in(0.0, false, 1.0))]
     min_confidence: Option<f64>,
-    /// Reprojection threshold as a fraction of max(H, W) of each camera.
-    #[arg(long)]
+    /// Reprojection threshold as a fraction of max(H, W) of each camera (> 0, up to 1).
+    #[arg(long, value_parser = f64_in(0.0, true, 1.0))]
     threshold_fraction: Option<f64>,
     /// How the ≥ 95 % of joints rule counts.
     #[arg(long, value_enum)]
@@ -66,8 +68,8 @@ pub struct TriangulateArgs {
     /// Instead of triangulating, write a synthetic take (Aria ego + 5 exo cameras, two hands) to this directory.
     #[arg(long, value_name = "DIR")]
     make_synthetic: Option<PathBuf>,
-    /// Frames of the synthetic take.
-    #[arg(long, default_value_t = 300)]
+    /// Frames of the synthetic take (1 to 100 000).
+    #[arg(long, default_value_t = 300, value_parser = usize_in(1, 100_000))]
     synthetic_frames: usize,
 }
 

@@ -37,7 +37,7 @@ pub struct UndistortArgs {
     #[arg(long)]
     pub camera: String,
     /// Full field of view of the output pinhole along --fov-axis, in degrees.
-    #[arg(long)]
+    #[arg(long, value_parser = super::limits::f64_in(0.0, true, 179.0))]
     pub fov: f64,
     /// Which output axis --fov spans.
     #[arg(long, value_enum, default_value_t = FovAxis::Horizontal)]
@@ -87,9 +87,17 @@ impl From<Interp> for Interpolation {
     }
 }
 
+/// Largest output width or height accepted by `--size`.
+const MAX_SIDE: u32 = 16_384;
+
 fn parse_size(text: &str) -> Result<ImageSize, String> {
     let (w, h) = text.split_once(['x', 'X', '×']).ok_or_else(|| format!("expected WxH, got {text:?}"))?;
-    let dim = |s: &str| s.trim().parse::<u32>().ok().filter(|&v| v > 0).ok_or_else(|| format!("bad size {text:?}"));
+    let dim =
+        |s: &str| {
+            s.trim().parse::<u32>().ok().filter(|&v| (1..=MAX_SIDE).contains(&v)).ok_or_else(|| {
+                format!("bad size {text:?}: width and height must be whole numbers from 1 to {MAX_SIDE}")
+            })
+        };
     Ok(ImageSize::new(dim(w)?, dim(h)?))
 }
 
