@@ -10,7 +10,7 @@ use crate::config::{Embodiment, PolicyConfig};
 use crate::error::{PolicyError, Result};
 use crate::flow;
 use crate::model::PolicyModel;
-use crate::train::{CONFIG_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json};
+use crate::train::{CONFIG_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json, verify_checkpoint};
 
 /// A chunk of predicted actions, row-major `[batch, horizon, dim]`, denormalised.
 #[derive(Clone, Debug, PartialEq)]
@@ -68,8 +68,11 @@ impl Policy {
         Self::new(model.valid(), stats.clone(), &training_device.clone().inner())
     }
 
-    /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`].
+    /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`] or [`Policy::save`], after checking
+    /// the SHA-256 of the files it reads against the checkpoint's manifest (a mismatch is
+    /// [`PolicyError::Checksum`] naming the file).
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        verify_checkpoint(dir, &[CONFIG_FILE, STATS_FILE, WEIGHTS_FILE])?;
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
         let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
         let wpath = dir.join(WEIGHTS_FILE);
@@ -79,10 +82,12 @@ impl Policy {
         Ok(Self::new(model, stats, device))
     }
 
-    /// Writes an inference checkpoint (config, statistics and weights; no optimiser state) that
-    /// [`Policy::load`] reads, atomically: a sibling temporary folder renamed into place.
+    /// Writes an inference checkpoint (config, statistics, weights and the checksum manifest; no optimiser
+    /// state, so it cannot be resumed) that [`Policy::load`] reads, with the same rules as
+    /// [`Trainer::save_checkpoint`]: atomic, and refusing an output that is not a trihands checkpoint.
     pub fn save(&self, dir: &Path) -> Result<()> {
-        crate::train::write_checkpoint_dir(dir, |tmp| {
+        let files = [CONFIG_FILE, STATS_FILE, WEIGHTS_FILE];
+        crate::train::write_checkpoint(dir, 0, &files, &|| {}, |tmp| {
             crate::train::write_json(&tmp.join(CONFIG_FILE), self.config())?;
             crate::train::write_json(&tmp.join(STATS_FILE), &self.stats)?;
             let wpath = tmp.join(WEIGHTS_FILE);

@@ -66,8 +66,9 @@ impl Default for RigConfig {
     fn default() -> Self {
         Self {
             ego_size: 32,
-            // Narrow enough that a 4 cm cube covers a few pixels at 32² from the head position.
-            ego_fov_deg: 40.0,
+            // Narrow enough that a 4 cm cube covers about 3 px at 32² from the head position (1.3 cm per
+            // pixel on the table), wide enough for the whole task workspace (±0.2 m around its centre).
+            ego_fov_deg: 28.0,
             wrist_size: 16,
             wrist_fov_deg: 90.0,
             ego_position_m: [-0.25, 0.0, 0.55],
@@ -159,9 +160,12 @@ impl RobotRig {
             executor,
             // The policy's poses are resolved to about a centimetre; the arm goes to the nearest reachable
             // pose within that (joint limits, speeds, the workspace box and per-step jumps stay strict).
+            // The workspace floor sits 1 cm above the table: the Pick grasp point (the cube's centre) is 2 cm
+            // up, and a floor at exactly that height refused the expert's own grasp on rounding.
             envelope: SafetyEnvelope {
                 ik_position_tolerance_m: 1e-2,
                 ik_orientation_tolerance_rad: 0.1,
+                workspace_min_m: [0.05, -0.5, 0.01],
                 ..SafetyEnvelope::default()
             },
         })

@@ -29,9 +29,11 @@ pub struct DemoArgs {
     /// earlier stages wrote under --out. Default: all.
     #[arg(long = "stage", value_parser = ["geometry", "robot", "human", "policy", "eval"])]
     pub stages: Vec<String>,
-    /// Sample action chunks from zero noise (the flow's deterministic sample) instead of seeded noise.
-    #[arg(long)]
-    pub zero_noise: bool,
+    /// How evaluation samples each chunk: `zero-noise` integrates the flow from zero noise (its
+    /// deterministic sample; the default, measured better on the training environments), `seeded-noise`
+    /// from Gaussian noise seeded per episode and call.
+    #[arg(long, default_value = "zero-noise", value_parser = ["zero-noise", "seeded-noise"])]
+    pub sampling: String,
     /// Blend the first N steps of every chunk from the arm's measured pose before the executor checks
     /// them (0: execute chunks as predicted; the safety envelope still checks every step).
     #[arg(long, default_value_t = 0)]
@@ -65,7 +67,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         serde_json::to_string(&scale)?,
     )?;
     let mut state = DemoState { world: world::World::new(scale)?, table: None };
-    state.world.zero_noise = args.zero_noise;
+    state.world.zero_noise = args.sampling == "zero-noise";
     state.world.blend_steps = args.blend_steps;
     state.world.seeds = args.seeds as usize;
     let all: [(&str, &str, StageFn); 5] = [

@@ -30,6 +30,31 @@ enum ExperimentCommand {
     /// Robot-only vs cotrained on the synthetic world: K seeds per arm, paired evaluation on the same
     /// unseen and training environments, per-seed paired differences and an environment-level bootstrap.
     Cotrain(CotrainArgs),
+    /// Rung b of the diagnosis ladder: a robot-only policy trained on demonstrations of one environment
+    /// (varied expert styles), evaluated on new episode seeds of that same environment.
+    Memorise(MemoriseArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct MemoriseArgs {
+    /// Output folder.
+    #[arg(long, default_value = "memorise-out")]
+    out: PathBuf,
+    /// Task.
+    #[arg(long, default_value = "pick", value_parser = ["pick", "pull"])]
+    task: String,
+    /// Seed of the one training-palette environment.
+    #[arg(long, default_value_t = 0)]
+    env_seed: u64,
+    /// Demonstrations (each with its own expert style); two more are held out for validation.
+    #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    demos: u64,
+    /// Optimisation steps.
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    steps: u64,
+    /// Evaluation episodes (new noise seeds in the same environment).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    episodes: u64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -62,7 +87,53 @@ struct CotrainArgs {
 pub fn run(args: &ExperimentArgs) -> Result<()> {
     match &args.command {
         ExperimentCommand::Cotrain(a) => cotrain(a),
+        ExperimentCommand::Memorise(a) => memorise(a),
     }
+}
+
+fn memorise(args: &MemoriseArgs) -> Result<()> {
+    let start = Instant::now();
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let task = TaskKind::from_name(&args.task).context("unknown task")?;
+    let spec = EnvSpec { task, split: Split::Train, seed: args.env_seed };
+    let mut scale = Scale::new(false);
+    scale.train_steps = args.steps as usize;
+    let mut w = World::new(scale)?;
+    let episodes: Vec<world::DemoEpisode> = (0..args.demos + 2)
+        .map(|i| world::DemoEpisode { spec, validation: i >= args.demos, style_seed: Some(1_000 + i) })
+        .collect();
+    world::record_robot_demos(&args.out, &mut w, episodes)?;
+    let set = w.robot_set.clone().context("no robot set")?;
+    let config = world::demo_policy_config();
+    let (robot, val) = world::robot_splits(&set, &w.demo_episodes, &config)?;
+    let val_batches = world::validation_batches(&val, 32, 4)?;
+    let jobs = vec![world::ArmJob { name: "robot-only".into(), cotrain: false, seed: world::FIRST_TRAIN_SEED }];
+    let trained = world::train_jobs(&config, &w.scale, &jobs, &robot, &robot, &val_batches)?;
+    let arm = trained.into_iter().next().context("no trained policy")?;
+    let normalizer = robot.normalizer.clone();
+    // The same environment every episode; the policy's noise seed differs (episode index).
+    let specs: Vec<EnvSpec> = (0..args.episodes).map(|_| spec).collect();
+    let cfg = world::eval_episode_config(&w);
+    let job = EvalJob { arm: "robot-only".into(), train_seed: None, policy: &arm.policy };
+    let results = world::evaluate_with_noise_seeds(&w.rig, &normalizer, &job, &specs, &cfg)?;
+    let ok = results.iter().filter(|o| o.success).count();
+    let text = format!(
+        "# Memorisation (rung b)\n\nTask {}, environment seed {}: {} demonstrations (+2 for validation) with varied \
+         expert styles, robot-only, {} steps ({:.0} s; checkpoint at step {}). Success on {} new episode seeds of \
+         the same environment: **{ok}/{}**.\n\nTotal {:.1} s.\n",
+        args.task,
+        args.env_seed,
+        args.demos,
+        args.steps,
+        arm.seconds,
+        arm.selected_step,
+        args.episodes,
+        args.episodes,
+        start.elapsed().as_secs_f64()
+    );
+    crate::cmd::write_atomic(&args.out.join("memorise.md"), text.as_bytes())?;
+    println!("{text}");
+    Ok(())
 }
 
 fn cotrain(args: &CotrainArgs) -> Result<()> {
@@ -101,7 +172,7 @@ fn cotrain(args: &CotrainArgs) -> Result<()> {
         .map(|p| EvalJob { arm: p.arm.clone(), train_seed: Some(p.seed), policy: &p.policy })
         .collect();
     let records: Vec<RolloutRecord> =
-        world::evaluate(&w.rig, &normalizer, &jobs, &specs, &cfg, false)?.into_iter().map(|(r, _)| r).collect();
+        world::evaluate(&w.rig, &normalizer, &jobs, &specs, &cfg, w.zero_noise)?.into_iter().map(|(r, _)| r).collect();
     let dir = args.out.join("experiment");
     std::fs::create_dir_all(&dir)?;
     write_rollouts(dir.join("rollouts.jsonl"), &records)?;

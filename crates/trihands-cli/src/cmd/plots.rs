@@ -102,6 +102,8 @@ pub fn lines(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
                 .x_desc(x_label)
                 .y_desc(y_label)
                 .label_style(("sans-serif", 14))
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_labels(6)
                 .y_label_formatter(&|v| format!("{v:.3}"))
                 .draw()
                 .map_err(plot_err)?;

@@ -11,11 +11,13 @@ use trihands_geometry::Pose;
 use trihands_geometry::rotation::{piper_euler_from_rotation, rotation_from_piper_euler};
 use trihands_robot::bus::{CanBus, open_socketcan};
 use trihands_robot::clock::{Clock, SimClock, SystemClock};
-use trihands_robot::driver::{DriverConfig, PiperDriver};
+use trihands_robot::driver::{DriverConfig, PiperDriver, ReplayLimits, load_replay, validate_replay};
 use trihands_robot::executor::{ChunkExecutor, ExecutorConfig, ReplayFile, demo_base_from_camera, demo_replay};
 use trihands_robot::kinematics::{HOME, READY};
 use trihands_robot::sim::{LockstepArm, SimConfig, SimulatedPiper, spawn_realtime};
 use trihands_robot::{ArmModel, IkConfig, Joints, SafetyEnvelope, ZeroConvention, solve_tcp};
+
+use super::limits::{f64_in, finite};
 
 /// Arguments of `trihands robot`.
 #[derive(clap::Args, Debug)]
@@ -48,8 +50,9 @@ struct ModelArgs {
     /// Firmware joint-zero convention of the arm (no default on purpose).
     #[arg(long, value_enum)]
     zero: Zero,
-    /// TCP offset along the flange z axis (m).
-    #[arg(long, default_value_t = trihands_robot::kinematics::DEFAULT_TCP_OFFSET_M)]
+    /// TCP offset along the flange z axis (m, −1 to 1).
+    #[arg(long, default_value_t = trihands_robot::kinematics::DEFAULT_TCP_OFFSET_M, allow_hyphen_values = true,
+          value_parser = f64_in(-1.0, false, 1.0))]
     tcp_offset: f64,
 }
 
@@ -66,7 +69,7 @@ enum RobotCommand {
         #[command(flatten)]
         model: ModelArgs,
         /// Six joint values in rad, comma separated.
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         joints: Vec<f64>,
     },
     /// Inverse kinematics for a TCP pose in the base frame.
@@ -74,24 +77,28 @@ enum RobotCommand {
         #[command(flatten)]
         model: ModelArgs,
         /// TCP position x,y,z (m).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         xyz: Vec<f64>,
         /// TCP orientation rx,ry,rz (deg, Piper convention R = Rz·Ry·Rx).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         rpy_deg: Vec<f64>,
         /// Warm start (rad, comma separated); default: the home pose.
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
         seed: Option<Vec<f64>>,
     },
     /// Replay a recorded chunk file on the simulated arm, or on a real bus with --can.
+    ///
+    /// The file is checked before the arm is brought up (size, policy_rate_hz 1–200 Hz, finite poses, no
+    /// empty chunks). Once the arm is enabled, any error or panic sends the shutdown frames (gripper and
+    /// motors disabled).
     Replay {
         #[command(flatten)]
         model: ModelArgs,
         /// Replay file (JSON, see trihands_robot::executor::ReplayFile); default: a built-in demo.
         #[arg(long)]
         file: Option<PathBuf>,
-        /// Length of the built-in demo (s).
-        #[arg(long, default_value_t = 10.0)]
+        /// Length of the built-in demo (s, up to 3600).
+        #[arg(long, default_value_t = 10.0, value_parser = f64_in(0.0, true, 3600.0))]
         demo_seconds: f64,
         /// Write the built-in demo to this file and exit.
         #[arg(long)]
@@ -110,8 +117,8 @@ enum RobotCommand {
         /// SocketCAN interface (default: the simulated arm).
         #[arg(long)]
         can: Option<String>,
-        /// How long to monitor (s).
-        #[arg(long, default_value_t = 2.0)]
+        /// How long to monitor (s, up to 86400).
+        #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.0, true, 86_400.0))]
         seconds: f64,
     },
 }
@@ -174,12 +181,17 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
         }
         RobotCommand::Replay { model, file, demo_seconds, write_demo, can, realtime } => {
             let arm = model.model()?;
+            let limits = ReplayLimits::default();
             let replay = match file {
-                Some(path) => ReplayFile::load(path)?,
-                None => demo_replay(&arm, &demo_base_from_camera(), &READY, *demo_seconds, 30.0, 30, 15),
+                Some(path) => load_replay(path, &limits)?,
+                None => {
+                    let r = demo_replay(&arm, &demo_base_from_camera(), &READY, *demo_seconds, 30.0, 30, 15);
+                    validate_replay(&r, &limits)?;
+                    r
+                }
             };
             if let Some(path) = write_demo {
-                replay.save(path)?;
+                super::write_atomic(path, serde_json::to_string_pretty(&replay)?.as_bytes())?;
                 println!("wrote {}", path.display());
                 return Ok(());
             }
@@ -224,12 +236,15 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
     }
 }
 
+/// Brings the arm up and replays `replay`. Everything that can be checked is checked before bring-up; after
+/// it, the `EnabledArm` guard sends the shutdown frames on every error and on a panic.
 fn replay_on<B: CanBus, C: Clock>(
     mut driver: PiperDriver<B, C>,
     mut executor: ChunkExecutor,
     replay: &ReplayFile,
 ) -> anyhow::Result<()> {
-    let report = driver.bring_up()?;
+    let chunks = replay.action_chunks()?;
+    let (mut arm, report) = driver.bring_up_guarded()?;
     println!(
         "bring-up: firmware {:?}, zero {:?}, enabled after {:.3} s ({} enable commands)",
         report.firmware,
@@ -237,17 +252,16 @@ fn replay_on<B: CanBus, C: Clock>(
         report.enable_time.as_secs_f64(),
         report.enable_attempts
     );
-    let chunks = replay.action_chunks()?;
     let bar = ProgressBar::new(chunks.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} chunks {elapsed}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let wall = Instant::now();
-    let sim_start = driver.now();
+    let sim_start = arm.now();
     let mut result = Ok(());
     for chunk in &chunks {
-        if let Err(e) = executor.execute_chunk(&mut driver, chunk) {
+        if let Err(e) = executor.execute_chunk(&mut *arm, chunk) {
             result = Err(e);
             break;
         }
@@ -259,14 +273,14 @@ fn replay_on<B: CanBus, C: Clock>(
         "{} cycles of {:.1} ms in {:.2} s loop time ({:.2} s wall): lateness mean {:.1} us, p99 {:.1} us, max {:.1} us, {} overruns",
         timing.cycles,
         timing.period_s * 1e3,
-        (driver.now() - sim_start).as_secs_f64(),
+        (arm.now() - sim_start).as_secs_f64(),
         wall.elapsed().as_secs_f64(),
         timing.mean_late_s * 1e6,
         timing.p99_late_s * 1e6,
         timing.max_late_s * 1e6,
         timing.overruns
     );
-    let shutdown = driver.shutdown();
+    let shutdown = arm.shutdown();
     result?;
     shutdown?;
     Ok(())

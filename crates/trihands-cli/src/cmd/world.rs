@@ -77,12 +77,12 @@ impl Scale {
             }
         } else {
             Self {
-                robot_demos: 16,
+                robot_demos: 64,
                 human_demos: 16,
-                train_steps: 4000,
+                train_steps: 8000,
                 batch: 16,
                 eval_test: 20,
-                eval_train: 10,
+                eval_train: 20,
                 max_steps: 240,
                 val_demos: 2,
                 val_every: 250,
@@ -176,7 +176,7 @@ impl World {
             policies: Vec::new(),
             seeds: 1,
             robot_normalizer: None,
-            zero_noise: false,
+            zero_noise: true,
             blend_steps: 0,
             demo_episodes: Vec::new(),
         })
@@ -199,23 +199,29 @@ fn build_config() -> BuildConfig {
 /// Stage: the scripted robot expert in training environments, through the CAN stack, written as a
 /// LeRobot v3.0 dataset, then imported as the robot training set.
 pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
-    let dir = out.join("robot");
-    std::fs::create_dir_all(&dir)?;
     let mut episodes: Vec<DemoEpisode> = Vec::new();
     for task in TaskKind::ALL {
         for i in 0..w.scale.robot_demos {
             let spec = EnvSpec { task, split: Split::Train, seed: ROBOT_SEED + i as u64 };
-            episodes.push(DemoEpisode { spec, validation: false });
+            episodes.push(DemoEpisode { spec, validation: false, style_seed: None });
         }
         for i in 0..w.scale.val_demos {
             let spec = EnvSpec { task, split: Split::Train, seed: VAL_SEED + i as u64 };
-            episodes.push(DemoEpisode { spec, validation: true });
+            episodes.push(DemoEpisode { spec, validation: true, style_seed: None });
         }
     }
+    record_robot_demos(out, w, episodes)
+}
+
+/// Records `episodes` with the scripted expert, writes them as LeRobot v3.0 under `out/robot/demos` and
+/// imports them as the robot training set `out/datasets/robot`.
+pub fn record_robot_demos(out: &Path, w: &mut World, episodes: Vec<DemoEpisode>) -> Result<String> {
+    let dir = out.join("robot");
+    std::fs::create_dir_all(&dir)?;
     let pb = bar(episodes.len(), "robot demos");
     let mut outcomes = Vec::new();
     for ep in &episodes {
-        let mut expert = ScriptedExpert::new(expert_style(&ep.spec), 30);
+        let mut expert = ScriptedExpert::new(expert_style(ep.style_seed.unwrap_or(ep.spec.seed)), 30);
         let cfg = EpisodeConfig {
             max_steps: 600,
             execute_steps: 1,
@@ -261,15 +267,15 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
     w.robot_set = Some(set);
     w.demo_episodes = episodes;
     Ok(format!(
-        "{} expert demonstrations ({} per task for training and {} per task held out for validation, all in \
-         training environments), {frames} frames, all successful, executed through IK, the safety envelope and \
+        "{} expert demonstrations ({} for training and {} held out for validation, all in training-palette \
+         environments), {frames} frames, all successful, executed through IK, the safety envelope and \
          the Piper CAN protocol on the simulated arm; LeRobot v3.0 at `robot/demos` ({} episodes; \
          `robot/{EPISODES_FILE}` names each one's environment and role), imported into the robot training set \
          `datasets/robot` ({n} chunks; proprioception = the measured pose).  \n\
          Example views: `robot/example_ego.png`, `robot/example_wrist.png`.\n",
         w.demo_episodes.len(),
-        w.scale.robot_demos,
-        w.scale.val_demos,
+        w.demo_episodes.iter().filter(|e| !e.validation).count(),
+        w.demo_episodes.iter().filter(|e| e.validation).count(),
         ds.episodes.len(),
     ))
 }
@@ -277,18 +283,22 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
 /// One recorded robot demonstration: its environment, and whether it is held out for validation.
 #[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
 pub struct DemoEpisode {
-    /// The environment (the expert's motion style is drawn from its seed, see [`expert_style`]).
+    /// The environment (the expert's motion style is drawn from `style_seed` or the environment's seed,
+    /// see [`expert_style`]).
     pub spec: EnvSpec,
     /// Held out from training; its chunks give the validation loss that selects the checkpoint.
     pub validation: bool,
+    /// Seed of the expert's motion style (default: the environment's seed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub style_seed: Option<u64>,
 }
 
 /// The demonstrations' episode list, in LeRobot episode order.
 pub const EPISODES_FILE: &str = "episodes.json";
 
 /// The scripted expert's motion style for an environment (a mild, seeded perturbation).
-pub fn expert_style(spec: &EnvSpec) -> MotionStyle {
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed ^ 0xdead);
+pub fn expert_style(seed: u64) -> MotionStyle {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xdead);
     MotionStyle::robot_jittered(&mut rng)
 }
 
@@ -1247,6 +1257,31 @@ pub fn evaluate(
                 train_seed: job.train_seed,
             };
             Ok((record, outcome))
+        })
+        .collect();
+    pb.finish_and_clear();
+    out
+}
+
+/// Runs `job` on each of `specs` (which may repeat one environment), episode `i` sampling with seeded
+/// noise (seed `7000 + i`, so that episodes of one environment differ); returns the outcomes in order.
+pub fn evaluate_with_noise_seeds(
+    rig: &RobotRig,
+    normalizer: &Normalizer,
+    job: &EvalJob<'_>,
+    specs: &[EnvSpec],
+    cfg: &EpisodeConfig,
+) -> Result<Vec<EpisodeOutcome>> {
+    use rayon::prelude::*;
+    let pb = bar(specs.len(), "closed-loop episodes");
+    let out: Result<Vec<_>> = specs
+        .par_iter()
+        .enumerate()
+        .map(|(i, spec)| {
+            let mut ctrl = PolicyController::new(job.policy, normalizer, 7_000 + i as u64, false);
+            let o = run_episode(rig, *spec, &mut ctrl, cfg)?;
+            pb.inc(1);
+            Ok(o)
         })
         .collect();
     pb.finish_and_clear();
