@@ -49,8 +49,8 @@ struct MemoriseArgs {
     /// Demonstrations (each with its own expert style); two more are held out for validation.
     #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u64).range(1..=1000))]
     demos: u64,
-    /// Optimisation steps.
-    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    /// Optimisation steps (measured for pick, environment 0: 4/20 after 2000 steps, 20/20 after 6000).
+    #[arg(long, default_value_t = 6000, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     steps: u64,
     /// Evaluation episodes (new noise seeds in the same environment).
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=1000))]
