@@ -7,6 +7,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{DatasetError, Result, io_err};
+pub use trihands_geometry::output::unsafe_output_reason;
 
 /// A temporary sibling path `dir/.name.tmp-<pid>-<n>` in the same directory as `path`.
 pub(crate) fn temp_sibling(path: &Path) -> Result<PathBuf> {
@@ -19,26 +20,6 @@ pub(crate) fn temp_sibling(path: &Path) -> Result<PathBuf> {
     let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
     Ok(dir.join(format!(".{name}.tmp-{}-{n}", std::process::id())))
-}
-
-/// Why `path` must not be replaced by a file write, or `None` when it is absent or a regular file.
-/// Symlinks are not followed: a symlink is refused whatever it points to.
-pub fn unsafe_output_reason(path: &Path) -> std::io::Result<Option<&'static str>> {
-    let meta = match std::fs::symlink_metadata(path) {
-        Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e),
-    };
-    let t = meta.file_type();
-    Ok(if t.is_symlink() {
-        Some("it is a symbolic link (trihands does not write through or replace links)")
-    } else if t.is_dir() {
-        Some("it is a directory")
-    } else if !t.is_file() {
-        Some("it is not a regular file (a device, FIFO or socket)")
-    } else {
-        None
-    })
 }
 
 /// Refuses `path` as a file output if it exists and is not a regular file.

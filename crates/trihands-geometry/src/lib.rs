@@ -22,4 +22,5 @@ pub mod camera;
 pub use camera::{AnyCamera, BrownConrady, CameraModel, Fisheye624, ImageSize, KannalaBrandt, Pinhole};
 pub mod calib;
 pub mod extent;
+pub mod output;
 pub mod undistort;

@@ -56,6 +56,7 @@ use crate::joints::{Hand, NUM_JOINTS, parse_joint_key};
 use crate::pipeline::TakeResult;
 use crate::select::HandOutcome;
 use crate::take::{CameraHandKeypoints, Keypoint, Take, TakeCamera, TakeFrame};
+use trihands_geometry::output::unsafe_output_reason;
 
 /// A pose in the trihands JSON formats: camera → world, quaternion in x, y, z, w order (Hamilton).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -553,26 +554,6 @@ pub fn expand_inputs(path: &Path) -> Result<Vec<PathBuf>> {
         }
     }
     Ok(out)
-}
-
-/// Why `path` must not be replaced by a file write, or `None` when it is absent or a regular file.
-/// Symlinks are not followed: a symlink is refused whatever it points to.
-fn unsafe_output_reason(path: &Path) -> std::io::Result<Option<&'static str>> {
-    let meta = match fs::symlink_metadata(path) {
-        Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e),
-    };
-    let t = meta.file_type();
-    Ok(if t.is_symlink() {
-        Some("it is a symbolic link (trihands does not write through or replace links)")
-    } else if t.is_dir() {
-        Some("it is a directory")
-    } else if !t.is_file() {
-        Some("it is not a regular file (a device, FIFO or socket)")
-    } else {
-        None
-    })
 }
 
 fn check_output_file(path: &Path) -> Result<()> {

@@ -16,26 +16,7 @@ pub mod world;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-
-/// Why `path` must not be replaced by a file write, or `None` when it is absent or a regular file.
-/// Symlinks are not followed: a symlink is refused whatever it points to.
-pub fn unsafe_output_reason(path: &Path) -> std::io::Result<Option<&'static str>> {
-    let meta = match std::fs::symlink_metadata(path) {
-        Ok(m) => m,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(e),
-    };
-    let t = meta.file_type();
-    Ok(if t.is_symlink() {
-        Some("it is a symbolic link (trihands does not write through or replace links)")
-    } else if t.is_dir() {
-        Some("it is a directory")
-    } else if !t.is_file() {
-        Some("it is not a regular file (a device, FIFO or socket)")
-    } else {
-        None
-    })
-}
+pub use trihands_geometry::output::unsafe_output_reason;
 
 fn check_output_file(path: &Path) -> Result<()> {
     if let Some(reason) = unsafe_output_reason(path).with_context(|| format!("inspecting {}", path.display()))? {
