@@ -424,22 +424,27 @@ impl Trainer {
 
     /// Writes the loss curve as CSV (`step,robot,human,ot,total,grad_norm,lr`), atomically.
     pub fn write_loss_csv(&self, path: &Path) -> Result<()> {
-        let mut s = String::from("step,robot,human,ot,total,grad_norm,lr\n");
-        let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
-        for l in &self.history {
-            s.push_str(&format!(
-                "{},{},{},{},{},{},{}\n",
-                l.step,
-                l.robot,
-                opt(l.human),
-                opt(l.ot),
-                l.total,
-                l.grad_norm,
-                l.lr
-            ));
-        }
-        write_atomic(path, s.as_bytes())
+        write_loss_csv(&self.history, path)
     }
+}
+
+/// Writes a step log as CSV (`step,robot,human,ot,total,grad_norm,lr`), atomically.
+pub fn write_loss_csv(history: &[StepLog], path: &Path) -> Result<()> {
+    let mut s = String::from("step,robot,human,ot,total,grad_norm,lr\n");
+    let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+    for l in history {
+        s.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            l.step,
+            l.robot,
+            opt(l.human),
+            opt(l.ot),
+            l.total,
+            l.grad_norm,
+            l.lr
+        ));
+    }
+    write_atomic(path, s.as_bytes())
 }
 
 /// Mean flow loss of `model` over `batches` with noise/times drawn from `seed`.

@@ -111,12 +111,14 @@ fn memorise(args: &MemoriseArgs) -> Result<()> {
     let trained = world::train_jobs(&config, &w.scale, &jobs, &robot, &robot, &val_batches)?;
     let arm = trained.into_iter().next().context("no trained policy")?;
     let normalizer = robot.normalizer.clone();
-    // The same environment every episode; the policy's noise seed differs (episode index).
+    // The same environment every episode.
     let specs: Vec<EnvSpec> = (0..args.episodes).map(|_| spec).collect();
     let cfg = world::eval_episode_config(&w);
     let job = EvalJob { arm: "robot-only".into(), train_seed: None, policy: &arm.policy };
-    let results = world::evaluate_with_noise_seeds(&w.rig, &normalizer, &job, &specs, &cfg)?;
-    let ok = results.iter().filter(|o| o.success).count();
+    // Seeded noise, one seed per episode, so that the episodes of the one environment differ.
+    let seeds: Vec<u64> = (0..args.episodes).map(|i| 7_000 + i).collect();
+    let results = world::evaluate(&w.rig, &normalizer, &[job], &specs, &seeds, &cfg, false)?;
+    let ok = results.iter().filter(|(r, _)| r.success).count();
     let text = format!(
         "# Memorisation (rung b)\n\nTask {}, environment seed {}: {} demonstrations (+2 for validation) with varied \
          expert styles, robot-only, {} steps ({:.0} s; checkpoint at step {}). Success on {} new episode seeds of \
@@ -171,8 +173,11 @@ fn cotrain(args: &CotrainArgs) -> Result<()> {
         .iter()
         .map(|p| EvalJob { arm: p.arm.clone(), train_seed: Some(p.seed), policy: &p.policy })
         .collect();
-    let records: Vec<RolloutRecord> =
-        world::evaluate(&w.rig, &normalizer, &jobs, &specs, &cfg, w.zero_noise)?.into_iter().map(|(r, _)| r).collect();
+    let seeds: Vec<u64> = specs.iter().map(|s| s.seed).collect();
+    let records: Vec<RolloutRecord> = world::evaluate(&w.rig, &normalizer, &jobs, &specs, &seeds, &cfg, w.zero_noise)?
+        .into_iter()
+        .map(|(r, _)| r)
+        .collect();
     let dir = args.out.join("experiment");
     std::fs::create_dir_all(&dir)?;
     write_rollouts(dir.join("rollouts.jsonl"), &records)?;

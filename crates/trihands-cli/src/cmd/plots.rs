@@ -67,16 +67,11 @@ pub struct Series {
     pub colour: usize,
 }
 
-/// A line plot with a logarithmic y axis when `log_y` (values ≤ 0 are skipped there).
-pub fn lines(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], log_y: bool) -> Result<()> {
-    let pts = || {
-        series
-            .iter()
-            .flat_map(|s| s.points.iter())
-            .filter(|(x, y)| x.is_finite() && y.is_finite() && (!log_y || *y > 0.0))
-    };
+/// A line plot with a logarithmic y axis (values ≤ 0 are skipped), e.g. loss curves.
+pub fn log_lines(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for &(x, y) in pts() {
+    let finite = |&&(x, y): &&(f64, f64)| x.is_finite() && y.is_finite() && y > 0.0;
+    for &(x, y) in series.iter().flat_map(|s| s.points.iter()).filter(finite) {
         x0 = x0.min(x);
         x1 = x1.max(x);
         y0 = y0.min(y);
@@ -89,66 +84,44 @@ pub fn lines(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[S
         x1 = x0 + 1.0;
     }
     if y1 <= y0 {
-        y1 = y0 + y0.abs().max(1e-3);
+        y1 = 2.0 * y0;
     }
     render(path, (900, 480), |root| {
-        let mut builder = ChartBuilder::on(root);
-        builder.caption(title, ("sans-serif", 22)).margin(12).x_label_area_size(44).y_label_area_size(70);
-        let style = |s: &Series| ShapeStyle::from(&colour(s.colour)).stroke_width(2);
-        if log_y {
-            let mut chart = builder.build_cartesian_2d(x0..x1, (y0 * 0.9..y1 * 1.1).log_scale()).map_err(plot_err)?;
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, (y0 * 0.9..y1 * 1.1).log_scale())
+            .map_err(plot_err)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .label_style(("sans-serif", 14))
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_labels(6)
+            .y_label_formatter(&|v| format!("{v:.3}"))
+            .draw()
+            .map_err(plot_err)?;
+        for s in series {
+            let c = colour(s.colour);
+            let p = s.points.iter().filter(finite).copied();
             chart
-                .configure_mesh()
-                .x_desc(x_label)
-                .y_desc(y_label)
-                .label_style(("sans-serif", 14))
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .y_labels(6)
-                .y_label_formatter(&|v| format!("{v:.3}"))
-                .draw()
-                .map_err(plot_err)?;
-            for s in series {
-                let p = s.points.iter().copied().filter(|(_, y)| *y > 0.0);
-                chart.draw_series(LineSeries::new(p, style(s))).map_err(plot_err)?.label(&s.label).legend(
-                    move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], ShapeStyle::from(&colour(s.colour)).stroke_width(3))
-                    },
-                );
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(plot_err)?;
-        } else {
-            let pad = 0.05 * (y1 - y0);
-            let mut chart = builder.build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad)).map_err(plot_err)?;
-            chart
-                .configure_mesh()
-                .x_desc(x_label)
-                .y_desc(y_label)
-                .label_style(("sans-serif", 14))
-                .draw()
-                .map_err(plot_err)?;
-            for s in series {
-                chart
-                    .draw_series(LineSeries::new(s.points.iter().copied(), style(s)))
-                    .map_err(plot_err)?
-                    .label(&s.label)
-                    .legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 20, y)], ShapeStyle::from(&colour(s.colour)).stroke_width(3))
-                    });
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(plot_err)?;
+                .draw_series(LineSeries::new(p, ShapeStyle::from(&c).stroke_width(2)))
+                .map_err(plot_err)?
+                .label(&s.label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], ShapeStyle::from(&c).stroke_width(3))
+                });
         }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(plot_err)?;
         Ok(())
     })
 }
@@ -261,7 +234,7 @@ mod tests {
             points: (1..100).map(|i| (i as f64, k / i as f64)).collect(),
             colour: c,
         };
-        lines(&path, "loss", "step", "loss", &[s("a", 0, 1.0), s("b", 2, 2.0)], true).unwrap();
+        log_lines(&path, "loss", "step", "loss", &[s("a", 0, 1.0), s("b", 2, 2.0)]).unwrap();
         let img = image::open(&path).unwrap().to_rgb8();
         assert_eq!(img.dimensions(), (900, 480));
         let has = |c: RGBColor| img.pixels().any(|p| p.0 == [c.0, c.1, c.2]);
@@ -269,6 +242,6 @@ mod tests {
         // Text (title, ticks, legend) leaves dark anti-aliased pixels besides the black axes.
         let dark = img.pixels().filter(|p| p.0.iter().all(|&v| v < 120)).count();
         assert!(dark > 500, "{dark} dark pixels: no axes or text");
-        assert!(lines(&path, "empty", "x", "y", &[], false).is_err());
+        assert!(log_lines(&path, "empty", "x", "y", &[]).is_err());
     }
 }

@@ -692,7 +692,20 @@ pub fn robot_splits(
     episodes: &[DemoEpisode],
     config: &PolicyConfig,
 ) -> Result<(EmbodimentData, EmbodimentData)> {
-    let all = EmbodimentData::from_trainset(set, Embodiment::Robot, &robot_source(), config)?;
+    split_robot(&robot_data(set, config)?, set, episodes)
+}
+
+/// Every sample of the robot training set, decoded for the policy.
+pub fn robot_data(set: &TrainSet, config: &PolicyConfig) -> Result<EmbodimentData> {
+    Ok(EmbodimentData::from_trainset(set, Embodiment::Robot, &robot_source(), config)?)
+}
+
+/// `all` (decoded from `set`) split into training and validation samples by episode.
+pub fn split_robot(
+    all: &EmbodimentData,
+    set: &TrainSet,
+    episodes: &[DemoEpisode],
+) -> Result<(EmbodimentData, EmbodimentData)> {
     if episodes.len() != set.dataset.episodes.len() {
         bail!(
             "the robot set has {} episodes but the episode list names {}: rerun the robot stage",
@@ -825,12 +838,7 @@ pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String
 /// validation logs.
 pub fn save_policy(arm: &TrainedArm, dir: &Path) -> Result<()> {
     arm.policy.save(dir)?;
-    let mut csv = String::from("step,robot,human,total,grad_norm,lr\n");
-    let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
-    for l in &arm.history {
-        csv.push_str(&format!("{},{},{},{},{},{}\n", l.step, l.robot, opt(l.human), l.total, l.grad_norm, l.lr));
-    }
-    crate::cmd::write_atomic(&dir.join("loss.csv"), csv.as_bytes())?;
+    trihands_policy::train::write_loss_csv(&arm.history, &dir.join("loss.csv"))?;
     let mut val = String::from("step,validation_loss,selected\n");
     for (step, loss) in &arm.validation {
         val.push_str(&format!("{step},{loss},{}\n", u8::from(*step == arm.selected_step)));
@@ -855,7 +863,7 @@ fn plot_marginals(out: &Path, robot: &TrainSet, human: &TrainSet) -> Result<()> 
 }
 
 fn plot_losses(policies: &[TrainedPolicy], path: &Path) -> Result<()> {
-    use crate::cmd::plots::{Series, lines, smooth};
+    use crate::cmd::plots::{Series, log_lines, smooth};
     let mut series = Vec::new();
     let several = policies.iter().any(|p| p.seed != FIRST_TRAIN_SEED);
     for (i, p) in policies.iter().enumerate() {
@@ -871,13 +879,12 @@ fn plot_losses(policies: &[TrainedPolicy], path: &Path) -> Result<()> {
     if series.is_empty() {
         return Ok(());
     }
-    lines(
+    log_lines(
         path,
         "Flow-matching training loss (25-step moving average)",
         "optimisation step",
         "loss (log scale)",
         &series,
-        true,
     )
 }
 
@@ -1105,9 +1112,11 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         Some(s) => s.clone(),
         None => TrainSet::open(&out.join("datasets/robot")).context("run the robot stage first")?,
     };
-    let (robot_data, _) = robot_splits(&robot_set, &w.demo_episodes, &demo_policy_config())?;
+    // Decoded once: the oracle replays every episode, the open-loop error uses the training ones.
+    let all = robot_data(&robot_set, &demo_policy_config())?;
+    let (robot_data, _) = split_robot(&all, &robot_set, &w.demo_episodes)?;
     let stream = StreamConfig { blend_steps: w.blend_steps, ..StreamConfig::default() };
-    let oracle = replay_oracle(w, &robot_set, normalizer, &stream)?;
+    let oracle = replay_oracle(w, &robot_set, &all, normalizer, &stream)?;
     let mut open_loop = Vec::new();
     for p in &w.policies {
         let (first, all, rot) = open_loop_error(&p.policy, &robot_data, normalizer, 64, w.zero_noise)?;
@@ -1139,7 +1148,8 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         .iter()
         .map(|p| EvalJob { arm: p.arm.clone(), train_seed: (w.seeds > 1).then_some(p.seed), policy: &p.policy })
         .collect();
-    let results = evaluate(&w.rig, normalizer, &jobs, &specs, &cfg, w.zero_noise)?;
+    let seeds: Vec<u64> = specs.iter().map(|s| s.seed).collect();
+    let results = evaluate(&w.rig, normalizer, &jobs, &specs, &seeds, &cfg, w.zero_noise)?;
     let refusals: usize = results.iter().map(|(_, o)| o.refusals).sum();
     let mut examples: Vec<(String, EpisodeOutcome)> = Vec::new();
     for (r, o) in &results {
@@ -1226,15 +1236,20 @@ pub struct EvalJob<'a> {
 }
 
 /// Runs every job on every environment of `specs`, episodes spread over the cores. Episode `i` of every
-/// job uses the same environment and the same noise seeds (paired episodes across arms and seeds).
+/// job uses environment `specs[i]` and samples with noise seeds drawn from `noise_seeds[i]` (unless
+/// `zero_noise`): paired episodes across arms and seeds.
 pub fn evaluate(
     rig: &RobotRig,
     normalizer: &Normalizer,
     jobs: &[EvalJob<'_>],
     specs: &[EnvSpec],
+    noise_seeds: &[u64],
     cfg: &EpisodeConfig,
     zero_noise: bool,
 ) -> Result<Vec<(RolloutRecord, EpisodeOutcome)>> {
+    if noise_seeds.len() != specs.len() {
+        bail!("{} noise seeds for {} environments", noise_seeds.len(), specs.len());
+    }
     use rayon::prelude::*;
     let pb = bar(jobs.len() * specs.len(), "closed-loop episodes");
     let pairs: Vec<(usize, usize)> = (0..jobs.len()).flat_map(|j| (0..specs.len()).map(move |e| (j, e))).collect();
@@ -1242,7 +1257,7 @@ pub fn evaluate(
         .par_iter()
         .map(|&(j, e)| {
             let (job, spec) = (&jobs[j], specs[e]);
-            let mut ctrl = PolicyController::new(job.policy, normalizer, spec.seed, zero_noise);
+            let mut ctrl = PolicyController::new(job.policy, normalizer, noise_seeds[e], zero_noise);
             let outcome = run_episode(rig, spec, &mut ctrl, cfg)?;
             pb.inc(1);
             let record = RolloutRecord {
@@ -1263,40 +1278,15 @@ pub fn evaluate(
     out
 }
 
-/// Runs `job` on each of `specs` (which may repeat one environment), episode `i` sampling with seeded
-/// noise (seed `7000 + i`, so that episodes of one environment differ); returns the outcomes in order.
-pub fn evaluate_with_noise_seeds(
-    rig: &RobotRig,
-    normalizer: &Normalizer,
-    job: &EvalJob<'_>,
-    specs: &[EnvSpec],
-    cfg: &EpisodeConfig,
-) -> Result<Vec<EpisodeOutcome>> {
-    use rayon::prelude::*;
-    let pb = bar(specs.len(), "closed-loop episodes");
-    let out: Result<Vec<_>> = specs
-        .par_iter()
-        .enumerate()
-        .map(|(i, spec)| {
-            let mut ctrl = PolicyController::new(job.policy, normalizer, 7_000 + i as u64, false);
-            let o = run_episode(rig, *spec, &mut ctrl, cfg)?;
-            pb.inc(1);
-            Ok(o)
-        })
-        .collect();
-    pb.finish_and_clear();
-    out
-}
-
 /// Rung a: replays every demonstration's training chunks in its own environment through the evaluation
 /// path; returns `(successes, episodes)`.
 pub fn replay_oracle(
     w: &World,
     set: &TrainSet,
+    all: &EmbodimentData,
     normalizer: &Normalizer,
     stream: &StreamConfig,
 ) -> Result<(usize, usize)> {
-    let all = EmbodimentData::from_trainset(set, Embodiment::Robot, &robot_source(), &demo_policy_config())?;
     let pb = bar(w.demo_episodes.len(), "replay oracle");
     let mut successes = 0;
     for (meta, ep) in set.dataset.episodes.iter().zip(&w.demo_episodes) {
@@ -1308,7 +1298,7 @@ pub fn replay_oracle(
             max_refusals: MAX_REFUSALS,
             stream: Some(*stream),
         };
-        let mut ctrl = ReplayController::new(&all, normalizer, meta.from..meta.to);
+        let mut ctrl = ReplayController::new(all, normalizer, meta.from..meta.to);
         let outcome = run_episode(&w.rig, ep.spec, &mut ctrl, &cfg)?;
         successes += usize::from(outcome.success);
         pb.inc(1);
@@ -1338,7 +1328,8 @@ mod tests {
         let set = TrainSet::open(&dir.path().join("datasets/robot")).unwrap();
         let normalizer = set.stats.features.get(trihands_dataset::trainset::keys::ACTION).unwrap().clone();
         let stream = StreamConfig::default();
-        let (ok, n) = replay_oracle(&w, &set, &normalizer, &stream).unwrap();
+        let all = robot_data(&set, &demo_policy_config()).unwrap();
+        let (ok, n) = replay_oracle(&w, &set, &all, &normalizer, &stream).unwrap();
         println!("replay oracle: {ok}/{n} demonstrations");
         assert_eq!(n, 8);
         assert!(ok * 100 >= 95 * n, "replay oracle completed {ok}/{n}");
