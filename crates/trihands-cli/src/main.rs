@@ -34,6 +34,9 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Experiments: the cotraining comparison with several seeds, paired episodes and bootstrap intervals.
     Experiment(cmd::experiment::ExperimentArgs),
+    /// One training run of a comparison (started by `demo` and `experiment`, one process per run).
+    #[command(hide = true)]
+    TrainWorker(cmd::worker::WorkerArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -49,5 +52,6 @@ fn main() -> anyhow::Result<()> {
         Command::Robot(args) => cmd::robot::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Experiment(args) => cmd::experiment::run(args),
+        Command::TrainWorker(args) => cmd::worker::run(args),
     }
 }

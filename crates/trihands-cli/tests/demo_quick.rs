@@ -67,7 +67,9 @@ fn quick_demo_runs_every_stage() {
     png(&out.join("policies/loss.png"));
     // Evaluation: every episode logged; the report's table is recomputable from the log.
     let records = read_rollouts(out.join("eval/rollouts.jsonl")).unwrap();
-    assert_eq!(records.len(), 2 * 2 * (3 + 2));
+    // Per arm and task: 3 unseen, 2 new training-palette layouts, 2 of the demonstrations' own layouts.
+    assert_eq!(records.len(), 2 * 2 * (3 + 2 + 2));
+    assert_eq!(records.iter().filter(|r| r.environment == "seen").count(), 2 * 2 * 2);
     let table = SuccessTable::from_records(&records, 0.95).unwrap();
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report.contains(&table.to_markdown()), "report table differs from the one recomputed from the log");
@@ -77,6 +79,12 @@ fn quick_demo_runs_every_stage() {
         assert!(report.contains(section), "report lacks {section}");
     }
     png(&out.join("eval/success.png"));
+    // One example strip per arm, task and outcome that occurred: three ego frames side by side.
+    for r in &records {
+        let outcome = if r.success { "success" } else { "failure" };
+        let strip = png(&out.join("eval").join(format!("{}_{}_{outcome}.png", r.policy, r.task)));
+        assert_eq!((strip.width(), strip.height()), (3 * 32 * 8 + 2 * 6, 32 * 8));
+    }
 
     // A stage runs on its own from the files the earlier stages wrote, with identical results (the
     // evaluation is seeded and the policies are read back from their checkpoints).

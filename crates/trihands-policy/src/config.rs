@@ -305,6 +305,12 @@ pub struct PolicyConfig {
     /// Stored with the checkpoint, so inference uses the parameters the policy was trained with.
     #[serde(default)]
     pub augment: Option<trihands_dataset::image::Augment>,
+    /// Proprioception features the model does not see (zeroed before the proprio encoder, in training
+    /// and at inference; indices into the proprio vector of either embodiment). With chunk positions
+    /// relative to the current TCP, the absolute position (features 0–2) is not needed to act and
+    /// invites a shortcut — "move towards where the object usually is" — instead of looking.
+    #[serde(default)]
+    pub masked_proprio: Vec<usize>,
 }
 
 impl PolicyConfig {
@@ -332,6 +338,7 @@ impl PolicyConfig {
             variant: Variant::Separate,
             flow: FlowConfig::default(),
             augment: None,
+            masked_proprio: Vec::new(),
         }
     }
 
@@ -361,6 +368,7 @@ impl PolicyConfig {
             variant: Variant::Separate,
             flow: FlowConfig::default(),
             augment: None,
+            masked_proprio: Vec::new(),
         }
     }
 
@@ -411,6 +419,10 @@ impl PolicyConfig {
             if d.action_dim == 0 || d.proprio_dim == 0 {
                 return Err(PolicyError::Config("action_dim and proprio_dim must be ≥ 1".into()));
             }
+        }
+        let widest = self.human.proprio_dim.max(self.robot.proprio_dim);
+        if let Some(i) = self.masked_proprio.iter().find(|&&i| i >= widest) {
+            return Err(PolicyError::Config(format!("masked_proprio index {i} ≥ proprio_dim {widest}")));
         }
         if self.flow.num_steps == 0 || self.flow.beta_alpha <= 0.0 || self.flow.beta_beta <= 0.0 {
             return Err(PolicyError::Config("flow: num_steps ≥ 1 and Beta parameters > 0 required".into()));

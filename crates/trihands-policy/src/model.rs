@@ -327,7 +327,13 @@ impl PolicyModel {
             let (ad, pd) = self.head_dims(q.embodiment);
             let heads = self.heads_for(q.embodiment);
             a_toks.push(heads.action_encoder.forward(pad(q.x_t.clone(), ad)));
-            p_toks.push(heads.proprio_encoder.forward(pad(q.proprio.clone().unsqueeze_dim::<3>(1), pd)));
+            let mut proprio = q.proprio.clone();
+            if !c.masked_proprio.is_empty() {
+                let [_, n] = proprio.dims();
+                let keep: Vec<f32> = (0..n).map(|i| if c.masked_proprio.contains(&i) { 0.0 } else { 1.0 }).collect();
+                proprio = proprio * Tensor::<1>::from_floats(keep.as_slice(), &dev).reshape([1, n]);
+            }
+            p_toks.push(heads.proprio_encoder.forward(pad(proprio.unsqueeze_dim::<3>(1), pd)));
             times.extend_from_slice(q.t);
             let [_, ti, wv] = q.prefix.tokens.dims();
             padded |= ti < tv;

@@ -348,6 +348,10 @@ pub struct EpisodeOutcome {
     pub reason: Option<String>,
     /// Chunks the safety envelope refused.
     pub refusals: usize,
+    /// Tool centre minus grasp point (world x, y, z; m) when the gripper first closed after being open, if
+    /// it did: how far
+    /// a grasp missed (a capture needs it within [`crate::task::CAPTURE_RADIUS_M`]).
+    pub grasp_offset_m: Option<[f64; 3]>,
     /// Recorded frames (when asked).
     pub frames: Vec<RecordedFrame>,
     /// The first and last observation (for reports).
@@ -397,6 +401,8 @@ pub fn run_episode(
     let mut reason = None;
     let mut frames = Vec::new();
     let mut first = None;
+    let mut grasp_offset = None;
+    let mut was_open = false;
     'episode: while step < config.max_steps {
         let (obs, _) = observe(rig, &world, &driver, step)?;
         if first.is_none() {
@@ -432,7 +438,14 @@ pub fn run_episode(
             }
             driver.poll()?;
             let (now, world_from_tcp) = observe_state(rig, &driver)?;
-            world.step(&world_from_tcp, 1.0 - now / rig.open_m());
+            let closure = 1.0 - now / rig.open_m();
+            // The first closing after the gripper was open (the arm may start closed).
+            was_open |= closure < crate::task::CLOSED;
+            if grasp_offset.is_none() && was_open && closure >= crate::task::CLOSED {
+                let offset = world_from_tcp.translation.vector - world.grasp_point().coords;
+                grasp_offset = Some([offset.x, offset.y, offset.z]);
+            }
+            world.step(&world_from_tcp, closure);
             if config.record {
                 let observation = match obs.take() {
                     Some(o) => o,
@@ -461,6 +474,7 @@ pub fn run_episode(
         steps: step,
         progress_m: world.progress_m(),
         reason,
+        grasp_offset_m: grasp_offset,
         frames,
         first_last: first.map(|f| (f, final_obs)),
     })

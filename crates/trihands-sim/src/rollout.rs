@@ -20,13 +20,14 @@ use crate::error::{Result, SimError};
 use crate::stats::{Interval, clopper_pearson, gaussian_mean_interval, wilson};
 
 /// One closed-loop evaluation episode.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RolloutRecord {
     /// The evaluated policy (the experiment arm), e.g. `"cotrained"` or `"robot-only"`.
     pub policy: String,
     /// The task, e.g. `"pick"`.
     pub task: String,
-    /// The environment split: `"train"` (environments seen in the robot data) or `"test"` (unseen).
+    /// The environment split: `"seen"` (the layouts the robot demonstrations were recorded in), `"train"`
+    /// (new layouts of the training palette) or `"test"` (unseen palette).
     pub environment: String,
     /// Episode index, unique per (policy, training seed, environment, task).
     pub episode: u64,
@@ -43,6 +44,9 @@ pub struct RolloutRecord {
     /// arm and different seeds are pooled in the tables and paired in experiments).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_seed: Option<u64>,
+    /// Tool centre minus grasp point (world x, y, z; m) when the gripper first closed, if it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_offset_m: Option<[f64; 3]>,
 }
 
 /// Reads a JSON Lines rollout log; a malformed line is a [`SimError::Parse`] naming the file and the line.
@@ -178,7 +182,7 @@ pub struct SplitTable {
 pub struct SuccessTable {
     /// The confidence level of every interval.
     pub confidence: f64,
-    /// Splits: `"train"` first, then `"test"`, then any other in order of first appearance.
+    /// Splits: `"seen"` first, then `"train"`, `"test"`, then any other in order of first appearance.
     pub splits: Vec<SplitTable>,
 }
 
@@ -213,9 +217,10 @@ impl SuccessTable {
         }
         let mut environments = first_seen(records.iter().map(|r| r.environment.as_str()));
         environments.sort_by_key(|e| match e.as_str() {
-            "train" => 0,
-            "test" => 1,
-            _ => 2,
+            "seen" => 0,
+            "train" => 1,
+            "test" => 2,
+            _ => 3,
         });
         let mut splits = Vec::with_capacity(environments.len());
         for environment in environments {
@@ -270,7 +275,8 @@ impl SuccessTable {
         let mut out = String::new();
         for split in &self.splits {
             let title = match split.environment.as_str() {
-                "train" => "Train environments".to_owned(),
+                "seen" => "Demonstration environments (the robot demos' own layouts)".to_owned(),
+                "train" => "Train environments (new layouts of the training palette)".to_owned(),
                 "test" => "Unseen test environments".to_owned(),
                 other => format!("Environments `{other}`"),
             };
@@ -358,6 +364,7 @@ mod tests {
             steps: if success { 120 } else { 300 },
             reason: (!success).then(|| "timeout".to_owned()),
             train_seed: None,
+            grasp_offset_m: None,
         }
     }
 

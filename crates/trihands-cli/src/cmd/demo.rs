@@ -168,22 +168,30 @@ fn conclusion(table: &SuccessTable) -> String {
             b.upper * 100.0,
         ));
     }
-    // The convergence check (issue 14, rung c): robot-only on new seeds of the training environments.
-    let train_rate = table
-        .splits
-        .iter()
-        .filter(|s| s.environment == "train")
-        .flat_map(|s| &s.rows)
-        .find(|r| r.policy == "robot-only")
-        .map(|r| r.mean.pooled_clopper_pearson.estimate);
-    if let Some(rate) = train_rate
-        && rate < 0.8
-    {
+    // The convergence check (rung c): robot-only on the environments it was trained on, per task, with
+    // the new layouts of the training palette beside it.
+    let rates = |env: &str| -> Vec<(String, u64, u64)> {
+        table
+            .splits
+            .iter()
+            .filter(|s| s.environment == env)
+            .flat_map(|s| &s.rows)
+            .filter(|r| r.policy == "robot-only")
+            .flat_map(|r| r.tasks.iter().flatten().map(|c| (c.task.clone(), c.successes, c.episodes)))
+            .collect()
+    };
+    let seen = rates("seen");
+    if !seen.is_empty() {
+        let fmt =
+            |v: &[(String, u64, u64)]| v.iter().map(|(t, k, n)| format!("{t} {k}/{n}")).collect::<Vec<_>>().join(", ");
+        let passed = seen.iter().all(|(_, k, n)| *k * 5 >= *n * 4);
         out.push_str(&format!(
-            "
-**Convergence check not passed:** robot-only succeeds in {:.0}% of training-environment episodes \
-             (the bar is 80%), so the unseen-environment rows do not measure transfer yet.\n",
-            rate * 100.0
+            "\n**Convergence check {}:** robot-only on the demonstrations' own environments: {} (the bar is 80% \
+             per task); on new layouts of the training palette: {}.{}\n",
+            if passed { "passed" } else { "not passed" },
+            fmt(&seen),
+            fmt(&rates("train")),
+            if passed { "" } else { " The unseen-environment rows do not measure transfer yet." },
         ));
     }
     let any_success = table.splits.iter().flat_map(|s| &s.rows).any(|r| r.mean.pooled_successes > 0);

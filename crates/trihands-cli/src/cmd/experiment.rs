@@ -10,8 +10,10 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use trihands_dataset::TrainSet;
+use trihands_policy::config::PolicyConfig;
+use trihands_sim::robot::RigConfig;
 use trihands_sim::rollout::{RolloutRecord, SuccessTable, write_rollouts};
 use trihands_sim::stats::{Interval, clopper_pearson, wilson};
 use trihands_sim::task::{EnvSpec, Split, TaskKind};
@@ -75,12 +77,116 @@ struct CotrainArgs {
     /// New environments of the training palette per task (the convergence check).
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=1000))]
     train_envs: u64,
+    /// The demonstrations' own environments per task (`seen`; at most the number of demonstrations).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(0..=10_000))]
+    seen_envs: u64,
     /// Optimisation steps per run (every arm gets the same budget).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     steps: Option<u64>,
     /// Bootstrap resamples of the environment-level interval on the difference.
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
     bootstrap: u64,
+    /// Run settings (JSON; see `--print-config` for every field and its default). Flags given on the
+    /// command line override the file.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the effective settings as JSON and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// Skip training: evaluate the checkpoints an earlier run of this command wrote to `--out`.
+    #[arg(long)]
+    evaluate_only: bool,
+}
+
+/// Settings of `trihands experiment cotrain --config FILE`. Every field is optional in the file and
+/// defaults to the default demo's value.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// The policy every arm trains (its image sizes must match `rig`).
+    pub policy: PolicyConfig,
+    /// The robot's cameras and placement (demonstrations and evaluation).
+    pub rig: RigConfig,
+    /// Optimisation steps per run.
+    pub train_steps: usize,
+    /// Minibatch size per embodiment.
+    pub batch: usize,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Robot demonstrations per task (when recording; ignored with `--data`).
+    pub robot_demos: usize,
+    /// Human demonstrations per task (when recording; ignored with `--data`).
+    pub human_demos: usize,
+    /// Arms to train (`cotrained`, `robot-only`); the paired analysis needs both.
+    pub arms: Vec<String>,
+    /// Tasks to evaluate.
+    pub tasks: Vec<TaskKind>,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        let scale = Scale::new(false);
+        Self {
+            policy: world::demo_policy_config(),
+            rig: RigConfig::default(),
+            train_steps: scale.train_steps,
+            batch: scale.batch,
+            lr: scale.lr,
+            robot_demos: scale.robot_demos,
+            human_demos: scale.human_demos,
+            arms: ARMS.iter().map(|(n, _)| n.to_string()).collect(),
+            tasks: TaskKind::ALL.to_vec(),
+        }
+    }
+}
+
+impl ExperimentConfig {
+    /// Reads a config file.
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let c: Self = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        Ok(c)
+    }
+
+    /// Checks that the settings are consistent and in range.
+    pub fn validate(&self) -> Result<()> {
+        self.policy.validate().context("policy")?;
+        if self.policy.vision.image_size != self.rig.ego_size as usize {
+            bail!(
+                "policy.vision.image_size {} differs from rig.ego_size {}",
+                self.policy.vision.image_size,
+                self.rig.ego_size
+            );
+        }
+        if self.policy.wrist_image_size != self.rig.wrist_size as usize {
+            bail!(
+                "policy.wrist_image_size {} differs from rig.wrist_size {}",
+                self.policy.wrist_image_size,
+                self.rig.wrist_size
+            );
+        }
+        if !(1..=1_000_000).contains(&self.train_steps) {
+            bail!("train_steps {} outside 1–1,000,000", self.train_steps);
+        }
+        if !(1..=4096).contains(&self.batch) {
+            bail!("batch {} outside 1–4096", self.batch);
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0 && self.lr < 1.0) {
+            bail!("lr {} must be in (0, 1)", self.lr);
+        }
+        if !(1..=10_000).contains(&self.robot_demos) || !(1..=10_000).contains(&self.human_demos) {
+            bail!("robot_demos and human_demos must be in 1–10,000");
+        }
+        if self.arms.is_empty() || self.tasks.is_empty() {
+            bail!("arms and tasks must not be empty");
+        }
+        for a in &self.arms {
+            if !ARMS.iter().any(|(n, _)| n == a) {
+                bail!("unknown arm {a:?} (known: cotrained, robot-only)");
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Runs `trihands experiment`.
@@ -140,13 +246,36 @@ fn memorise(args: &MemoriseArgs) -> Result<()> {
 
 fn cotrain(args: &CotrainArgs) -> Result<()> {
     let start = Instant::now();
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let mut scale = Scale::new(false);
+    let mut settings = match &args.config {
+        Some(path) => ExperimentConfig::load(path)?,
+        None => ExperimentConfig::default(),
+    };
     if let Some(steps) = args.steps {
-        scale.train_steps = steps as usize;
+        settings.train_steps = steps as usize;
     }
-    let mut w = World::new(scale)?;
+    settings.validate()?;
+    if args.print_config {
+        println!("{}", serde_json::to_string_pretty(&settings)?);
+        return Ok(());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let scale = Scale {
+        train_steps: settings.train_steps,
+        batch: settings.batch,
+        lr: settings.lr,
+        robot_demos: settings.robot_demos,
+        human_demos: settings.human_demos,
+        ..Scale::new(false)
+    };
+    let mut w = World::with_rig(scale, &settings.rig)?;
+    w.config = settings.policy.clone();
+    w.arms =
+        ARMS.iter().filter(|(n, _)| settings.arms.iter().any(|a| a == n)).map(|(n, c)| (n.to_string(), *c)).collect();
     w.seeds = args.seeds as usize;
+    crate::cmd::write_atomic(
+        &args.out.join("experiment_config.json"),
+        serde_json::to_string_pretty(&settings)?.as_bytes(),
+    )?;
     let data = args.data.clone().unwrap_or_else(|| args.out.clone());
     if args.data.is_none() {
         eprintln!("[1/3] recording robot and human demonstrations");
@@ -158,14 +287,30 @@ fn cotrain(args: &CotrainArgs) -> Result<()> {
         w.robot_set = Some(TrainSet::open(&data.join("datasets/robot")).context("reading the robot set of --data")?);
         w.human_set = Some(TrainSet::open(&data.join("datasets/human")).context("reading the human set of --data")?);
     }
-    eprintln!("[2/3] training {} arms × {} seeds", ARMS.len(), args.seeds);
-    world::train_stage_into(&data, &args.out, &mut w)?;
+    if args.evaluate_only {
+        eprintln!("[2/3] loading {} arms × {} seeds from {}", w.arms.len(), args.seeds, args.out.display());
+        world::load_demo_episodes(&data, &mut w)?;
+        let set = w.robot_set.as_ref().context("no robot set")?;
+        w.robot_normalizer = set.stats.features.get(trihands_dataset::trainset::keys::ACTION).cloned();
+        let device = trihands_policy::device::parse_device("flex")?;
+        for job in world::arm_jobs(&w.arms, w.seeds) {
+            let dir = args.out.join("policies").join(world::checkpoint_name(&job.name, job.seed, w.seeds));
+            let policy = trihands_policy::Policy::load(&dir, &device)
+                .with_context(|| format!("loading {} (train it first, without --evaluate-only)", dir.display()))?;
+            w.policies.push(world::TrainedPolicy { arm: job.name, seed: job.seed, policy, history: Vec::new() });
+        }
+    } else {
+        eprintln!("[2/3] training {} arms × {} seeds", w.arms.len(), args.seeds);
+        let summary = world::train_stage_into(&data, &args.out, &mut w)?;
+        eprintln!("{summary}");
+    }
     eprintln!("[3/3] evaluating");
     let normalizer = w.robot_normalizer.clone().context("no robot normaliser")?;
     let mut specs = Vec::new();
-    for task in TaskKind::ALL {
+    for &task in &settings.tasks {
         specs.extend((0..args.test_envs).map(|i| EnvSpec { task, split: Split::Test, seed: 50_000 + i }));
         specs.extend((0..args.train_envs).map(|i| EnvSpec { task, split: Split::Train, seed: 90_000 + i }));
+        specs.extend(world::seen_specs(&w.demo_episodes, task, args.seen_envs as usize));
     }
     let cfg = world::eval_episode_config(&w);
     let jobs: Vec<EvalJob> = w
@@ -182,23 +327,33 @@ fn cotrain(args: &CotrainArgs) -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     write_rollouts(dir.join("rollouts.jsonl"), &records)?;
     let table = SuccessTable::from_records(&records, 0.95)?;
-    let analysis = analyse(&records, "cotrained", "robot-only", args.bootstrap as usize, 0.95)?;
-    crate::cmd::write_atomic(&dir.join("analysis.json"), serde_json::to_string_pretty(&analysis)?.as_bytes())?;
+    let analysis = if w.arms.len() == ARMS.len() {
+        let a = analyse(&records, "cotrained", "robot-only", args.bootstrap as usize, 0.95)?;
+        crate::cmd::write_atomic(&dir.join("analysis.json"), serde_json::to_string_pretty(&a)?.as_bytes())?;
+        Some(a)
+    } else {
+        None
+    };
     let mut report = String::from("# trihands experiment: cotrained vs robot-only\n\n");
     writeln!(
         report,
         "Command: `{}`. {} seeds per arm, {} optimisation steps per run, batch {} per embodiment; every (arm, \
-         seed) evaluated on the same {} unseen and {} training-palette environments per task with identical \
-         episode seeds. Checkpoint per run: the lowest validation loss on held-out robot demonstrations.\n",
+         seed) evaluated per task on the same {} unseen environments, {} new layouts of the training palette and \
+         {} of the demonstrations' own environments (`seen`), with identical episode seeds. Checkpoint per run: the lowest validation loss on held-out robot demonstrations.\n",
         std::env::args().collect::<Vec<_>>().join(" "),
         args.seeds,
         w.scale.train_steps,
         w.scale.batch,
         args.test_envs,
         args.train_envs,
+        args.seen_envs,
     )?;
     writeln!(report, "## Success (pooled over seeds)\n\n{}\n", table.to_markdown())?;
-    report.push_str(&analysis.to_markdown());
+    writeln!(report, "Failures: {}.\n", world::grasp_summary(&records))?;
+    match &analysis {
+        Some(a) => report.push_str(&a.to_markdown()),
+        None => report.push_str("(One arm only: no paired comparison.)\n"),
+    }
     writeln!(report, "\nTotal: {:.1} min\n", start.elapsed().as_secs_f64() / 60.0)?;
     crate::cmd::write_atomic(&dir.join("report.md"), report.as_bytes())?;
     println!("{report}");
@@ -424,6 +579,7 @@ mod tests {
             steps: 10,
             reason: None,
             train_seed: Some(seed),
+            grasp_offset_m: None,
         }
     }
 
@@ -459,5 +615,33 @@ mod tests {
         assert!(analyse(&r, "a", "b", 100, 0.95).is_err());
         let r = vec![rec("a", 7, 0, true), rec("a", 8, 0, true), rec("b", 7, 0, true)];
         assert!(analyse(&r, "a", "b", 100, 0.95).is_err());
+    }
+
+    #[test]
+    fn the_default_config_round_trips_and_validates() {
+        let c = ExperimentConfig::default();
+        c.validate().unwrap();
+        let text = serde_json::to_string(&c).unwrap();
+        let back: ExperimentConfig = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.policy, c.policy);
+        // A partial file keeps the defaults of what it leaves out.
+        let partial: ExperimentConfig =
+            serde_json::from_str(r#"{"train_steps": 500, "arms": ["robot-only"]}"#).unwrap();
+        assert_eq!((partial.train_steps, partial.batch), (500, c.batch));
+        partial.validate().unwrap();
+    }
+
+    #[test]
+    fn inconsistent_configs_are_refused() {
+        let mut c = ExperimentConfig::default();
+        c.rig.ego_size = 48;
+        assert!(c.validate().unwrap_err().to_string().contains("ego_size"));
+        let mut c = ExperimentConfig::default();
+        c.arms = vec!["shared".into()];
+        assert!(c.validate().is_err());
+        let mut c = ExperimentConfig::default();
+        c.lr = f64::NAN;
+        assert!(c.validate().is_err());
+        assert!(serde_json::from_str::<ExperimentConfig>(r#"{"trian_steps": 5}"#).is_err());
     }
 }

@@ -9,8 +9,10 @@ pub mod mano;
 pub mod plots;
 pub mod policy;
 pub mod robot;
+pub mod strips;
 pub mod triangulate;
 pub mod undistort;
+pub mod worker;
 pub mod world;
 
 use std::path::Path;

@@ -38,7 +38,7 @@ use trihands_sim::task::{EnvSpec, Split, TaskKind, TaskWorld};
 use trihands_triangulation::{Hand, TakeConfig, triangulate_take};
 
 /// How big a run is.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, serde::Deserialize)]
 pub struct Scale {
     /// Robot demonstrations per task (train environments).
     pub robot_demos: usize,
@@ -52,12 +52,16 @@ pub struct Scale {
     pub eval_test: usize,
     /// Evaluation episodes per task in (new seeds of) the training environments.
     pub eval_train: usize,
+    /// Evaluation episodes per task in the demonstrations' own environments (at most one per demonstration).
+    pub eval_seen: usize,
     /// Episode length limit (30 Hz steps).
     pub max_steps: usize,
     /// Robot demonstrations per task held out for validation (checkpoint selection).
     pub val_demos: usize,
     /// Validate (and keep the best checkpoint) every this many steps.
     pub val_every: usize,
+    /// Peak learning rate (both parameter groups).
+    pub lr: f64,
 }
 
 impl Scale {
@@ -71,21 +75,25 @@ impl Scale {
                 batch: 8,
                 eval_test: 3,
                 eval_train: 2,
+                eval_seen: 2,
                 max_steps: 150,
                 val_demos: 1,
                 val_every: 60,
+                lr: DEMO_LR,
             }
         } else {
             Self {
                 robot_demos: 64,
                 human_demos: 16,
-                train_steps: 8000,
+                train_steps: 16_000,
                 batch: 16,
                 eval_test: 20,
                 eval_train: 20,
+                eval_seen: 20,
                 max_steps: 240,
                 val_demos: 2,
                 val_every: 250,
+                lr: DEMO_LR,
             }
         }
     }
@@ -107,7 +115,7 @@ const RELATIVE_POSITIONS: bool = true;
 const MAX_REFUSALS: usize = 10;
 
 /// The demo's policy: the tiny test configuration with 32² ego and 16² wrist images and 10-D actions
-/// (xyz, 6-D rotation, grasp) for both embodiments.
+/// (xyz, 6-D rotation, grasp) for both embodiments, blind to the proprioceptive pose.
 pub fn demo_policy_config() -> PolicyConfig {
     let mut c = PolicyConfig::tiny();
     c.vision.image_size = 32;
@@ -119,6 +127,9 @@ pub fn demo_policy_config() -> PolicyConfig {
     c.robot.proprio_dim = 10;
     // Augmentation stays off: at 32² a random crop moves the 2-px cube by centimetres (see ARCHITECTURE).
     c.augment = None;
+    // The model sees only the gripper opening (feature 9) of the proprioception: with the pose visible it
+    // learned "move to where the cube usually is" instead of looking (ARCHITECTURE, "The diagnosis ladder").
+    c.masked_proprio = (0..9).collect();
     c
 }
 
@@ -163,13 +174,22 @@ pub struct World {
     pub blend_steps: usize,
     /// The robot demonstrations, in LeRobot episode order.
     pub demo_episodes: Vec<DemoEpisode>,
+    /// The policy configuration every arm trains.
+    pub config: PolicyConfig,
+    /// The arms to train: name and whether it cotrains on human data.
+    pub arms: Vec<(String, bool)>,
 }
 
 impl World {
-    /// A fresh world state for `scale`.
+    /// A fresh world state for `scale` with the default rig.
     pub fn new(scale: Scale) -> Result<Self> {
+        Self::with_rig(scale, &RigConfig::default())
+    }
+
+    /// A fresh world state for `scale` with the robot's cameras and placement from `rig`.
+    pub fn with_rig(scale: Scale, rig: &RigConfig) -> Result<Self> {
         Ok(Self {
-            rig: RobotRig::new(&RigConfig::default())?,
+            rig: RobotRig::new(rig)?,
             scale,
             robot_set: None,
             human_set: None,
@@ -179,6 +199,8 @@ impl World {
             zero_noise: true,
             blend_steps: 0,
             demo_episodes: Vec::new(),
+            config: demo_policy_config(),
+            arms: ARMS.iter().map(|(n, c)| (n.to_string(), *c)).collect(),
         })
     }
 }
@@ -525,7 +547,7 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
 /// from random weights, so SigLIP's fine-tuning rate (3e-5, for a pretrained tower) would leave it
 /// nearly untrained (`policy.md` §7).
 pub fn demo_train_config(scale: &Scale, cotrain: bool, seed: u64) -> TrainConfig {
-    let lr = DEMO_LR;
+    let lr = scale.lr;
     TrainConfig {
         steps: scale.train_steps,
         batch_size: scale.batch,
@@ -588,6 +610,7 @@ pub fn train_arm(
     val_batches: &[trihands_policy::batch::TrainBatch],
     val_every: usize,
     pb: &ProgressBar,
+    on_step: &dyn Fn(usize),
 ) -> Result<TrainedArm> {
     let device = trihands_policy::device::parse_device("flex")?;
     let steps = train.steps;
@@ -599,6 +622,7 @@ pub fn train_arm(
         trainer.step(&mut source)?;
         pb.inc(1);
         let done = s + 1;
+        on_step(done);
         if !val_batches.is_empty() && (done % val_every.max(1) == 0 || done == steps) {
             let loss = trainer.validate(val_batches, VAL_NOISE_SEED)?;
             validation.push((done, loss));
@@ -617,11 +641,11 @@ pub fn train_arm(
     Ok(TrainedArm { policy, history: trainer.history.clone(), validation, selected_step, seconds })
 }
 
-/// Every arm with `seeds` training seeds.
-pub fn arm_jobs(seeds: usize) -> Vec<ArmJob> {
+/// Every arm of `arms` with `seeds` training seeds.
+pub fn arm_jobs(arms: &[(String, bool)], seeds: usize) -> Vec<ArmJob> {
     (0..seeds.max(1) as u64)
         .flat_map(|k| {
-            ARMS.iter().map(move |(name, cotrain)| ArmJob {
+            arms.iter().map(move |(name, cotrain)| ArmJob {
                 name: name.to_string(),
                 cotrain: *cotrain,
                 seed: FIRST_TRAIN_SEED + k,
@@ -641,8 +665,35 @@ pub struct ArmJob {
     pub seed: u64,
 }
 
-/// Trains `jobs` side by side, one per core (each run is single-threaded at this size, and every run
-/// draws only from its own seed, so the results do not depend on the scheduling).
+/// One progress bar per job, shown together.
+pub fn job_bars(scale: &Scale, jobs: &[ArmJob]) -> (indicatif::MultiProgress, Vec<ProgressBar>) {
+    let multi = indicatif::MultiProgress::new();
+    let bars = jobs.iter().map(|j| multi.add(bar(scale.train_steps, &format!("{} seed {}", j.name, j.seed)))).collect();
+    (multi, bars)
+}
+
+/// One training run: `job`'s arm and seed on `robot` (and `human` when it cotrains); `on_step` is told
+/// every completed step.
+#[allow(clippy::too_many_arguments)]
+pub fn train_job(
+    config: &PolicyConfig,
+    scale: &Scale,
+    job: &ArmJob,
+    robot: &EmbodimentData,
+    human: &EmbodimentData,
+    val_batches: &[trihands_policy::batch::TrainBatch],
+    bar: &ProgressBar,
+    on_step: &dyn Fn(usize),
+) -> Result<TrainedArm> {
+    let train = demo_train_config(scale, job.cotrain, job.seed);
+    let source =
+        TrainSetSource { human: job.cotrain.then(|| human.clone()), robot: robot.clone(), augment: config.augment };
+    train_arm(config, train, source, val_batches, scale.val_every, bar, on_step)
+}
+
+/// Trains `jobs` on threads of this process, one per core. Every run draws only from its own seed, so
+/// the results do not depend on the scheduling; but burn's autodiff serialises the threads (see
+/// [`crate::cmd::worker`]), so the demo and the experiments use worker processes where they can.
 pub fn train_jobs(
     config: &PolicyConfig,
     scale: &Scale,
@@ -651,9 +702,7 @@ pub fn train_jobs(
     human: &EmbodimentData,
     val_batches: &[trihands_policy::batch::TrainBatch],
 ) -> Result<Vec<TrainedArm>> {
-    let multi = indicatif::MultiProgress::new();
-    let bars: Vec<ProgressBar> =
-        jobs.iter().map(|j| multi.add(bar(scale.train_steps, &format!("{} seed {}", j.name, j.seed)))).collect();
+    let (_multi, bars) = job_bars(scale, jobs);
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len()).max(1);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results: std::sync::Mutex<Vec<Option<Result<TrainedArm>>>> =
@@ -664,13 +713,7 @@ pub fn train_jobs(
                 loop {
                     let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                     let Some(job) = jobs.get(i) else { break };
-                    let train = demo_train_config(scale, job.cotrain, job.seed);
-                    let source = TrainSetSource {
-                        human: job.cotrain.then(|| human.clone()),
-                        robot: robot.clone(),
-                        augment: config.augment,
-                    };
-                    let out = train_arm(config, train, source, val_batches, scale.val_every, &bars[i]);
+                    let out = train_job(config, scale, job, robot, human, val_batches, &bars[i], &|_| {});
                     bars[i].finish();
                     if let Ok(mut r) = results.lock() {
                         r[i] = Some(out);
@@ -734,7 +777,8 @@ pub fn validation_batches(
     indices.chunks(batch.max(1)).map(|c| Ok(data.batch(c)?)).collect()
 }
 
-fn load_demo_episodes(out: &Path, w: &mut World) -> Result<()> {
+/// Reads `out/robot/episodes.json` (which demonstration was recorded where) unless already known.
+pub fn load_demo_episodes(out: &Path, w: &mut World) -> Result<()> {
     if w.demo_episodes.is_empty() {
         let path = out.join("robot").join(EPISODES_FILE);
         let text = std::fs::read_to_string(&path)
@@ -744,7 +788,8 @@ fn load_demo_episodes(out: &Path, w: &mut World) -> Result<()> {
     Ok(())
 }
 
-fn human_data(set: &TrainSet, config: &PolicyConfig) -> Result<EmbodimentData> {
+/// Every sample of the human training set, decoded for the policy.
+pub fn human_data(set: &TrainSet, config: &PolicyConfig) -> Result<EmbodimentData> {
     Ok(EmbodimentData::from_trainset(
         set,
         Embodiment::Human,
@@ -765,7 +810,7 @@ pub fn train_stage(out: &Path, w: &mut World) -> Result<String> {
 
 /// [`train_stage`] reading the datasets under `data` and writing under `out`.
 pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String> {
-    let config = demo_policy_config();
+    let config = w.config.clone();
     // Run on its own, the stage reads the training sets the earlier stages wrote.
     if w.robot_set.is_none() {
         w.robot_set = Some(TrainSet::open(&data.join("datasets/robot")).context("run the robot stage first")?);
@@ -783,13 +828,23 @@ pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String
     std::fs::create_dir_all(out.join("datasets"))?;
     plot_marginals(out, robot_set, human_set)?;
     let mut lines = Vec::new();
-    let jobs = arm_jobs(w.seeds);
-    let trained = train_jobs(&config, &w.scale, &jobs, &robot, &human, &val_batches)?;
-    for (job, arm) in jobs.iter().zip(trained) {
+    let jobs = arm_jobs(&w.arms, w.seeds);
+    let dirs: Vec<std::path::PathBuf> =
+        jobs.iter().map(|j| out.join("policies").join(checkpoint_name(&j.name, j.seed, w.seeds))).collect();
+    let (trained, saved) = match crate::cmd::worker::worker_executable().filter(|_| jobs.len() > 1) {
+        Some(exe) => {
+            let (_multi, bars) = job_bars(&w.scale, &jobs);
+            let scratch = out.join("policies/.workers");
+            (crate::cmd::worker::train_in_processes(&exe, data, &scratch, w, &jobs, &dirs, &bars)?, true)
+        }
+        None => (train_jobs(&config, &w.scale, &jobs, &robot, &human, &val_batches)?, false),
+    };
+    for ((job, arm), dir) in jobs.iter().zip(trained).zip(&dirs) {
         let cotrain = job.cotrain;
         let name = checkpoint_name(&job.name, job.seed, w.seeds);
-        let dir = out.join("policies").join(&name);
-        save_policy(&arm, &dir)?;
+        if !saved {
+            save_policy(&arm, dir)?;
+        }
         let tail = |f: fn(&StepLog) -> Option<f64>| {
             let v: Vec<f64> = arm.history.iter().rev().take(20).filter_map(f).collect();
             if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
@@ -816,7 +871,7 @@ pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String
     }
     plot_losses(&w.policies, &out.join("policies/loss.png"))?;
     Ok(format!(
-        "Policy: {} parameters (tiny configuration at 32² ego / 16² wrist images, Transfusion-style shared \
+        "Policy: {} parameters (tiny configuration at {}² ego / {}² wrist images, Transfusion-style shared \
          attention with modality experts, separate embodiment heads, Beta(1.5, 1) flow-matching times), on {} \
          robot and {} human chunks ({} robot and {} human dropped by the 1st–99th percentile filter); {} robot \
          validation chunks from held-out demonstrations select each arm's checkpoint.  \n{}  \n\
@@ -825,6 +880,8 @@ pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String
          Action marginals: `datasets/marginals.png` (blue human, orange robot; top raw camera-frame xyz, bottom \
          normalised).\n",
         config.num_params(),
+        config.vision.image_size,
+        config.wrist_image_size,
         robot.len,
         human.len,
         robot.dropped,
@@ -1098,7 +1155,7 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     }
     if w.policies.is_empty() {
         let device = trihands_policy::device::parse_device("flex")?;
-        for job in arm_jobs(w.seeds) {
+        for job in arm_jobs(&w.arms, w.seeds) {
             let dir = out.join("policies").join(checkpoint_name(&job.name, job.seed, w.seeds));
             let policy = Policy::load(&dir, &device)
                 .with_context(|| format!("loading {} (run the policy stage first)", dir.display()))?;
@@ -1113,7 +1170,7 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         None => TrainSet::open(&out.join("datasets/robot")).context("run the robot stage first")?,
     };
     // Decoded once: the oracle replays every episode, the open-loop error uses the training ones.
-    let all = robot_data(&robot_set, &demo_policy_config())?;
+    let all = robot_data(&robot_set, &w.config)?;
     let (robot_data, _) = split_robot(&all, &robot_set, &w.demo_episodes)?;
     let stream = StreamConfig { blend_steps: w.blend_steps, ..StreamConfig::default() };
     let oracle = replay_oracle(w, &robot_set, &all, normalizer, &stream)?;
@@ -1136,6 +1193,7 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
             split: Split::Test,
             seed: EVAL_TEST_SEED + i as u64,
         }));
+        specs.extend(seen_specs(&w.demo_episodes, task, w.scale.eval_seen));
         specs.extend((0..w.scale.eval_train).map(|i| EnvSpec {
             task,
             split: Split::Train,
@@ -1151,23 +1209,30 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     let seeds: Vec<u64> = specs.iter().map(|s| s.seed).collect();
     let results = evaluate(&w.rig, normalizer, &jobs, &specs, &seeds, &cfg, w.zero_noise)?;
     let refusals: usize = results.iter().map(|(_, o)| o.refusals).sum();
-    let mut examples: Vec<(String, EpisodeOutcome)> = Vec::new();
-    for (r, o) in &results {
-        if r.episode == 0 && r.train_seed.is_none_or(|s| s == FIRST_TRAIN_SEED) {
-            examples.push((r.policy.clone(), o.clone()));
-        }
-    }
     let records: Vec<RolloutRecord> = results.into_iter().map(|(r, _)| r).collect();
     let log = dir.join("rollouts.jsonl");
     write_rollouts(&log, &records)?;
     let table = SuccessTable::from_records(&records, 0.95)?;
     write_json(&dir.join("table.json"), &table)?;
-    for (name, outcome) in &examples {
-        if let Some((first, last)) = &outcome.first_last {
-            let mut strip = RgbImage::new(first.ego.width() * 2, first.ego.height());
-            image::imageops::replace(&mut strip, &first.ego, 0, 0);
-            image::imageops::replace(&mut strip, &last.ego, i64::from(first.ego.width()), 0);
-            save_png(&trihands_sim::overlay::upscale_nearest(&strip, 8)?, &dir.join(format!("{name}_first_last.png")))?;
+    // One successful and one failed episode per arm (first seed) and task, replayed with the same seeds
+    // and drawn with the chunks the policy predicted.
+    for job in jobs.iter().filter(|j| j.train_seed.is_none_or(|s| s == FIRST_TRAIN_SEED)) {
+        for task in TaskKind::ALL {
+            for success in [true, false] {
+                let Some(r) = records.iter().find(|r| {
+                    r.policy == job.arm
+                        && r.train_seed == job.train_seed
+                        && r.task == task.name()
+                        && r.success == success
+                }) else {
+                    continue;
+                };
+                let e = r.episode as usize;
+                let mut ctrl = PolicyController::new(job.policy, normalizer, seeds[e], w.zero_noise);
+                let (img, _) = crate::cmd::strips::record_strip(&w.rig, specs[e], &mut ctrl, &cfg)?;
+                let name = format!("{}_{}_{}.png", job.arm, task.name(), if success { "success" } else { "failure" });
+                save_png(&img, &dir.join(name))?;
+            }
         }
     }
     plot_success(&table, &dir.join("success.png"))?;
@@ -1183,22 +1248,27 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     let kinds = kinds.iter().map(|(k, n)| format!("{n}× \"{k} …\"")).collect::<Vec<_>>().join(", ");
     Ok((
         format!(
-            "{} closed-loop episodes per policy ({} unseen test and {} training environments per task; 15 of each \
+            "{} closed-loop episodes per policy (per task: {} unseen test environments, {} new layouts of the \
+             training palette and {} of the demonstrations' own environments, `seen`; 15 of each \
              30-step chunk executed open loop through the executor on the simulated CAN arm; an episode ends at \
              success, after {} steps, or after more than {MAX_REFUSALS} refused chunks — a refused chunk sends \
              nothing, the arm holds one step and the policy is asked again). The safety envelope refused \
              {refusals} chunks in all; {safety} failed episodes end with a refusal ({kinds}). \
              Rollouts: `eval/rollouts.jsonl` (recompute the table with `trihands eval report eval/rollouts.jsonl`); \
-             bars: `eval/success.png`; first/last ego frames of one episode per policy: `eval/*_first_last.png`.  \n\
+             bars: `eval/success.png`; one successful and one failed episode per policy and task: \
+             `eval/<arm>_<task>_{{success,failure}}.png` (first, middle and last policy call: the ego frame, the \
+             measured TCP as a white dot, the predicted chunk from green to red, its executed steps thick).  \n\
              Chunks are streamed from the last command (blending {} steps, then at most {:.0} mm and {:.2} rad \
              per step towards the prediction; the envelope checks what is sent).  \n\
              Action-path oracle (the demonstrations' own training chunks replayed through this path, rung a): \
              {}/{} demonstrations completed.  \n\
              Open-loop error on 64 robot training samples ({} sampling; the executor refuses a first step \
-             beyond 30 mm or one needing more than 2.5 rad/s at a joint): {}.\n",
+             beyond 30 mm or one needing more than 2.5 rad/s at a joint): {}.  \n\
+             Failures: {}.\n",
             specs.len(),
             w.scale.eval_test,
             w.scale.eval_train,
+            seen_specs(&w.demo_episodes, TaskKind::Pick, w.scale.eval_seen).len(),
             w.scale.max_steps,
             w.blend_steps,
             stream.max_step_m * 1e3,
@@ -1207,9 +1277,56 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
             oracle.1,
             if w.zero_noise { "zero-noise" } else { "seeded-noise" },
             open_loop.join("; "),
+            grasp_summary(&records),
         ),
         table,
     ))
+}
+
+/// The rollout logs' name of an environment: `seen` for the layouts the robot demonstrations were
+/// recorded in (training palette, seeds below the validation range), else the split's name.
+pub fn environment_name(spec: &EnvSpec) -> &'static str {
+    if spec.split == Split::Train && spec.seed < VAL_SEED { "seen" } else { spec.split.name() }
+}
+
+/// The first `n` training (not validation) demonstration environments of `task`, for the convergence
+/// check on the layouts the policy was trained on.
+pub fn seen_specs(episodes: &[DemoEpisode], task: TaskKind, n: usize) -> Vec<EnvSpec> {
+    let mut specs: Vec<EnvSpec> = Vec::new();
+    for e in episodes.iter().filter(|e| !e.validation && e.spec.task == task) {
+        if specs.len() < n && !specs.contains(&e.spec) {
+            specs.push(e.spec);
+        }
+    }
+    specs
+}
+
+/// Where failed episodes went wrong, per arm, task and split: how many never closed the gripper, and how
+/// far the others were from the grasp point when they first closed (the capture radius is
+/// [`trihands_sim::task::CAPTURE_RADIUS_M`]).
+pub fn grasp_summary(records: &[RolloutRecord]) -> String {
+    let mut groups: std::collections::BTreeMap<(String, String, String), Vec<&RolloutRecord>> =
+        std::collections::BTreeMap::new();
+    for r in records.iter().filter(|r| !r.success) {
+        groups.entry((r.policy.clone(), r.task.clone(), r.environment.clone())).or_default().push(r);
+    }
+    let mut lines = Vec::new();
+    for ((arm, task, env), failed) in &groups {
+        let mut misses: Vec<f64> = failed
+            .iter()
+            .filter_map(|r| r.grasp_offset_m)
+            .map(|o| (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]).sqrt() * 1e3)
+            .collect();
+        misses.sort_by(f64::total_cmp);
+        let never = failed.len() - misses.len();
+        let median = misses.get(misses.len() / 2).map_or("—".to_string(), |m| format!("{m:.0} mm"));
+        lines.push(format!(
+            "{arm} {task} {env}: {} failed, {never} never closed the gripper, the others first closed a median \
+             {median} from the grasp point",
+            failed.len()
+        ));
+    }
+    if lines.is_empty() { "no failed episodes".into() } else { lines.join("; ") }
 }
 
 /// How evaluation episodes run: 15 of each chunk open loop, streamed from the last command, ending at
@@ -1263,13 +1380,14 @@ pub fn evaluate(
             let record = RolloutRecord {
                 policy: job.arm.clone(),
                 task: spec.task.name().into(),
-                environment: spec.split.name().into(),
+                environment: environment_name(&spec).into(),
                 episode: e as u64,
                 seed: spec.seed,
                 success: outcome.success,
                 steps: outcome.steps as u64,
                 reason: if outcome.success { None } else { outcome.reason.clone() },
                 train_seed: job.train_seed,
+                grasp_offset_m: outcome.grasp_offset_m,
             };
             Ok((record, outcome))
         })
@@ -1333,5 +1451,54 @@ mod tests {
         println!("replay oracle: {ok}/{n} demonstrations");
         assert_eq!(n, 8);
         assert!(ok * 100 >= 95 * n, "replay oracle completed {ok}/{n}");
+    }
+
+    #[test]
+    fn seen_environments_are_the_training_demonstrations() {
+        let ep = |task, seed, validation| DemoEpisode {
+            spec: EnvSpec { task, split: Split::Train, seed },
+            validation,
+            style_seed: None,
+        };
+        let episodes = vec![
+            ep(TaskKind::Pick, 0, false),
+            ep(TaskKind::Pick, 1, false),
+            ep(TaskKind::Pull, 0, false),
+            ep(TaskKind::Pick, VAL_SEED, true),
+        ];
+        let seen = seen_specs(&episodes, TaskKind::Pick, 10);
+        assert_eq!(seen.iter().map(|s| s.seed).collect::<Vec<_>>(), [0, 1]);
+        assert_eq!(seen_specs(&episodes, TaskKind::Pick, 1).len(), 1);
+        assert_eq!(environment_name(&seen[0]), "seen");
+        assert_eq!(
+            environment_name(&EnvSpec { task: TaskKind::Pick, split: Split::Train, seed: EVAL_TRAIN_SEED }),
+            "train"
+        );
+        assert_eq!(environment_name(&EnvSpec { task: TaskKind::Pick, split: Split::Test, seed: 0 }), "test");
+    }
+
+    #[test]
+    fn grasp_summary_counts_misses_and_open_grippers() {
+        let rec = |success, offset: Option<[f64; 3]>| RolloutRecord {
+            policy: "robot-only".into(),
+            task: "pick".into(),
+            environment: "train".into(),
+            episode: 0,
+            seed: 0,
+            success,
+            steps: 10,
+            reason: None,
+            train_seed: None,
+            grasp_offset_m: offset,
+        };
+        let text = grasp_summary(&[
+            rec(true, Some([0.0, 0.0, 0.0])),
+            rec(false, None),
+            rec(false, Some([0.03, 0.04, 0.0])),
+            rec(false, Some([0.06, 0.08, 0.0])),
+        ]);
+        assert!(text.contains("3 failed, 1 never closed"), "{text}");
+        assert!(text.contains("median 100 mm"), "{text}");
+        assert_eq!(grasp_summary(&[rec(true, None)]), "no failed episodes");
     }
 }

@@ -205,3 +205,23 @@ fn seeded_runs_are_identical_for_any_thread_count() {
     assert_eq!(z, w);
     assert_eq!(x, z, "1-thread and multi-thread runs differ");
 }
+
+#[test]
+fn masked_proprio_features_do_not_change_the_actions() {
+    let mut c = PolicyConfig::tiny();
+    c.masked_proprio = vec![0, 2];
+    let p = Policy::random(&c, 1, &dev()).expect("policy");
+    let task = SyntheticTask::new(&c).expect("task");
+    let obs = task.batch(Embodiment::Robot, 1, &mut step_rng(2, 0)).obs;
+    let a = p.act_seeded(&obs, 4).expect("act");
+    let mut hidden = obs.clone();
+    hidden.proprio[0] += 3.0;
+    hidden.proprio[2] -= 2.0;
+    assert_eq!(p.act_seeded(&hidden, 4).expect("act"), a, "a masked feature changed the chunk");
+    let mut seen = obs.clone();
+    seen.proprio[1] += 3.0;
+    assert_ne!(p.act_seeded(&seen, 4).expect("act").actions, a.actions, "an unmasked feature is ignored");
+    let mut bad = PolicyConfig::tiny();
+    bad.masked_proprio = vec![c.robot.proprio_dim.max(c.human.proprio_dim)];
+    assert!(bad.validate().is_err());
+}
