@@ -172,6 +172,28 @@ pub enum DatasetError {
         /// Why (what the path is).
         reason: String,
     },
+    /// A file whose SHA-256 differs from the one its manifest records (the file was changed or damaged
+    /// after trihands wrote it).
+    #[error(
+        "{path}: checksum mismatch (expected sha256 {expected}, found {found}); the file was changed or damaged after trihands wrote it"
+    )]
+    Checksum {
+        /// The file.
+        path: PathBuf,
+        /// SHA-256 in the manifest.
+        expected: String,
+        /// SHA-256 of the file now.
+        found: String,
+    },
+    /// A trihands file or folder without the checksums this build requires (written by an older trihands),
+    /// or whose checksum manifest is malformed.
+    #[error("{path}: {reason}")]
+    Unverified {
+        /// The file or folder.
+        path: PathBuf,
+        /// What is missing or wrong.
+        reason: String,
+    },
     /// The output already exists; trihands never overwrites a dataset.
     #[error("{path}: already exists")]
     AlreadyExists {

@@ -70,7 +70,8 @@ pub struct FeatureInfo {
 impl FeatureInfo {
     /// Number of scalar values per frame (product of the shape).
     pub fn numel(&self) -> usize {
-        self.shape.iter().product()
+        // Saturating: an absurd shape gives a count no column matches, never an overflow.
+        self.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).unwrap_or(usize::MAX)
     }
 
     /// A float32 vector feature with names.
@@ -300,6 +301,9 @@ fn json_usize(v: &Value, key: &str, path: &Path, line: usize) -> Result<usize> {
     })
 }
 
+/// Most values one frame of a non-image feature may declare.
+const MAX_FEATURE_VALUES: usize = 1 << 24;
+
 fn parse_info(path: &Path) -> Result<Info> {
     let raw = read_json(path)?;
     let version = json_field(&raw, "codebase_version", path, 1)?.as_str().unwrap_or_default().to_string();
@@ -315,12 +319,23 @@ fn parse_info(path: &Path) -> Result<Info> {
             line: 1,
             message: format!("feature `{k}`: {e}"),
         })?;
+        if !matches!(f.dtype.as_str(), "image" | "video") && f.numel() > MAX_FEATURE_VALUES {
+            return Err(DatasetError::Json {
+                path: path.into(),
+                line: 1,
+                message: format!("feature `{k}`: shape {:?} is more than {MAX_FEATURE_VALUES} values a frame", f.shape),
+            });
+        }
         features.push((k.clone(), f));
     }
     Ok(Info {
         codebase_version: version,
         robot_type: raw.get("robot_type").and_then(Value::as_str).map(str::to_string),
-        fps: json_usize(&raw, "fps", path, 1)? as u32,
+        fps: u32::try_from(json_usize(&raw, "fps", path, 1)?).map_err(|_| DatasetError::Json {
+            path: path.into(),
+            line: 1,
+            message: "`fps` does not fit 32 bits".into(),
+        })?,
         total_episodes: json_usize(&raw, "total_episodes", path, 1)?,
         total_frames: json_usize(&raw, "total_frames", path, 1)?,
         chunks_size: raw.get("chunks_size").and_then(Value::as_u64).unwrap_or(1000).max(1) as usize,
@@ -330,6 +345,9 @@ fn parse_info(path: &Path) -> Result<Info> {
         raw,
     })
 }
+
+/// Widest zero padding [`format_template`] applies (`{chunk_index:03d}` is 3).
+const MAX_TEMPLATE_WIDTH: usize = 32;
 
 /// Fills a Python-style template such as `data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet`.
 pub fn format_template(template: &str, values: &[(&str, &str)], ints: &[(&str, i64)]) -> String {
@@ -346,8 +364,14 @@ pub fn format_template(template: &str, values: &[(&str, &str)], ints: &[(&str, i
         if let Some((_, v)) = values.iter().find(|(k, _)| *k == name) {
             out.push_str(v);
         } else if let Some((_, v)) = ints.iter().find(|(k, _)| *k == name) {
-            let width: usize = spec.trim_start_matches('0').trim_end_matches('d').parse().unwrap_or(0);
-            out.push_str(&format!("{v:0width$}"));
+            let width: usize = spec.trim_start_matches('0').trim_end_matches('d').parse().unwrap_or(usize::MAX);
+            if width <= MAX_TEMPLATE_WIDTH || spec.is_empty() {
+                let width = if spec.is_empty() { 0 } else { width };
+                out.push_str(&format!("{v:0width$}"));
+            } else {
+                // An absurd or unparsable width: the placeholder stays, so the path names no file.
+                out.push_str(&rest[start..start + end + 1]);
+            }
         } else {
             out.push_str(&rest[start..start + end + 1]);
         }
@@ -895,8 +919,16 @@ fn check_against_meta(
 }
 
 impl LeRobotDataset {
-    /// Opens a v3.0 or v2.1 dataset (the version comes from `meta/info.json`).
+    /// Opens a v3.0 or v2.1 dataset (the version comes from `meta/info.json`). A dataset written by
+    /// trihands is first verified against its `meta/trihands_checksums.json`; one without it (foreign, or an
+    /// older trihands) is read unverified ([`crate::integrity`]).
     pub fn open(root: &Path) -> Result<Self> {
+        crate::integrity::verify_dataset(root)?;
+        Self::open_unverified(root)
+    }
+
+    /// [`Self::open`] without the checksum check (for callers that verified already).
+    pub(crate) fn open_unverified(root: &Path) -> Result<Self> {
         let info_path = root.join("meta/info.json");
         let info = parse_info(&info_path)?;
         match info.codebase_version.as_str() {
@@ -1397,8 +1429,12 @@ fn write_tree(ds: &LeRobotDataset, dir: &Path, extra: &[(&str, Vec<u8>)]) -> Res
 
 /// Writes `ds` as a LeRobot v3.0 dataset at `out` (which must not exist), atomically. `extra` files (paths
 /// relative to the dataset root, e.g. `meta/trihands.json`) are written alongside. Episodes must be
-/// `0..n` with contiguous rows (as [`DatasetBuilder`] and [`LeRobotDataset::open`] produce).
+/// `0..n` with contiguous rows (as [`DatasetBuilder`] and [`LeRobotDataset::open`] produce). The SHA-256
+/// of every file goes into `meta/trihands_checksums.json`, written last ([`crate::integrity`]). A second
+/// writer to the same `out` while this one runs gets an error ([`trihands_geometry::output::OutputLock`]).
 pub fn write_v30(ds: &LeRobotDataset, out: &Path, extra: &[(&str, Vec<u8>)]) -> Result<()> {
+    // One writer at a time per output; a concurrent one gets an error naming the holder.
+    let _lock = trihands_geometry::output::OutputLock::acquire(out, "write").map_err(io_err(out))?;
     if out.exists() {
         return Err(DatasetError::AlreadyExists { path: out.into() });
     }
@@ -1420,7 +1456,9 @@ pub fn write_v30(ds: &LeRobotDataset, out: &Path, extra: &[(&str, Vec<u8>)]) -> 
     }
     let tmp = crate::io_util::temp_sibling(out)?;
     std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-    let result = write_tree(ds, &tmp, extra).and_then(|()| std::fs::rename(&tmp, out).map_err(io_err(out)));
+    let result = write_tree(ds, &tmp, extra)
+        .and_then(|()| crate::integrity::write_manifest(&tmp).map(drop))
+        .and_then(|()| std::fs::rename(&tmp, out).map_err(io_err(out)));
     if result.is_err() {
         let _ = std::fs::remove_dir_all(&tmp);
     }

@@ -34,6 +34,7 @@ pub mod action;
 pub mod chunk;
 pub mod error;
 pub mod image;
+pub mod integrity;
 pub mod io_util;
 pub mod lerobot;
 pub mod plot;

@@ -735,7 +735,9 @@ impl std::fmt::Display for Shard {
 }
 
 /// Format tag of a [`StatsShard`] file.
-pub const SHARD_FORMAT: &str = "trihands-stats-shard/1";
+pub const SHARD_FORMAT: &str = "trihands-stats-shard/2";
+/// The tag of the shards of older trihands versions (no checksum; refused).
+const SHARD_FORMAT_V1: &str = "trihands-stats-shard/1";
 
 /// What a shard's stats state is about: enough to finish the merged accumulators into a [`StatsFile`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -762,9 +764,11 @@ pub struct ShardHeader {
 
 /// One shard's streaming stats state: a [`ShardHeader`] and the [`StatsAccumulator`].
 ///
-/// File layout: the line `trihands-stats-shard/1`, the header JSON's length as a little-endian `u64`, the
-/// header JSON, then [`StatsAccumulator::to_bytes`]. Exact quantiles need every value, so the file holds
-/// 4 bytes per value of each position dimension.
+/// File layout: the line `trihands-stats-shard/2`, the line `sha256 <64 hex digits>` (the SHA-256 of
+/// everything after that line), the header JSON's length as a little-endian `u64`, the header JSON, then
+/// [`StatsAccumulator::to_bytes`]. Exact quantiles need every value, so the file holds 4 bytes per value of
+/// each position dimension. [`StatsShard::from_bytes`] checks the checksum before parsing anything
+/// ([`DatasetError::Checksum`]); shards of older trihands versions (`/1`, no checksum) are refused.
 #[derive(Clone, Debug, PartialEq)]
 pub struct StatsShard {
     /// What the state is about.
@@ -778,10 +782,13 @@ impl StatsShard {
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let header = serde_json::to_vec(&self.header)
             .map_err(|e| DatasetError::InvalidInput(format!("stats shard header to JSON: {e}")))?;
-        let mut out = format!("{SHARD_FORMAT}\n").into_bytes();
-        put_u64(&mut out, header.len() as u64);
-        out.extend_from_slice(&header);
-        out.extend_from_slice(&self.accumulator.to_bytes());
+        let mut body = Vec::new();
+        put_u64(&mut body, header.len() as u64);
+        body.extend_from_slice(&header);
+        body.extend_from_slice(&self.accumulator.to_bytes());
+        let sum = trihands_geometry::integrity::sha256_hex(&body);
+        let mut out = format!("{SHARD_FORMAT}\nsha256 {sum}\n").into_bytes();
+        out.extend_from_slice(&body);
         Ok(out)
     }
 
@@ -789,10 +796,33 @@ impl StatsShard {
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
         let bad = |message: String| DatasetError::Inconsistent { path: path.into(), message };
         let magic = format!("{SHARD_FORMAT}\n");
+        if bytes.starts_with(format!("{SHARD_FORMAT_V1}\n").as_bytes()) {
+            return Err(DatasetError::Unverified {
+                path: path.into(),
+                reason: format!(
+                    "a `{SHARD_FORMAT_V1}` stats shard (older trihands, no checksum); compute the shard again"
+                ),
+            });
+        }
         let rest = bytes.strip_prefix(magic.as_bytes()).ok_or_else(|| DatasetError::Unsupported {
             path: path.into(),
             message: format!("not a `{SHARD_FORMAT}` stats shard"),
         })?;
+        let sum_line_len = "sha256 ".len() + 64 + 1;
+        let (expected, rest) = match (rest.get(..sum_line_len), rest.get(sum_line_len..)) {
+            (Some(line), Some(body)) if line.starts_with(b"sha256 ") && line.ends_with(b"\n") => {
+                let hex = std::str::from_utf8(&line[7..sum_line_len - 1]).unwrap_or_default();
+                if !trihands_geometry::integrity::is_sha256_hex(hex) {
+                    return Err(bad("the checksum line is not `sha256 <64 lower-case hex digits>`".into()));
+                }
+                (hex.to_string(), body)
+            }
+            _ => return Err(bad("no `sha256 …` checksum line after the format line".into())),
+        };
+        let found = trihands_geometry::integrity::sha256_hex(rest);
+        if found != expected {
+            return Err(DatasetError::Checksum { path: path.into(), expected, found });
+        }
         let mut r = ByteReader { bytes: rest, pos: 0 };
         let n = r.len(1).map_err(bad)?;
         let header_bytes = &rest[8..8 + n];

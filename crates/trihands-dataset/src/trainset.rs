@@ -259,9 +259,12 @@ impl TrainSet {
         write_v30(&self.dataset, out, &[("meta/trihands.json", meta), ("meta/trihands_stats.json", stats)])
     }
 
-    /// Opens a training set written by [`Self::write`].
+    /// Opens a training set written by [`Self::write`], after verifying every file against its checksum
+    /// manifest ([`crate::integrity`]); a set without one is refused ([`DatasetError::Unverified`]).
     pub fn open(root: &Path) -> Result<Self> {
-        let dataset = LeRobotDataset::open(root)?;
+        // Every file, `meta/trihands*.json` included, against `meta/trihands_checksums.json` (required).
+        crate::integrity::require_verified(root)?;
+        let dataset = LeRobotDataset::open_unverified(root)?;
         let meta_path = root.join("meta/trihands.json");
         let text = std::fs::read_to_string(&meta_path).map_err(crate::error::io_err(&meta_path))?;
         let meta: TrainSetMeta = serde_json::from_str(&text).map_err(|e| DatasetError::Json {

@@ -22,5 +22,6 @@ pub mod camera;
 pub use camera::{AnyCamera, BrownConrady, CameraModel, Fisheye624, ImageSize, KannalaBrandt, Pinhole};
 pub mod calib;
 pub mod extent;
+pub mod integrity;
 pub mod output;
 pub mod undistort;

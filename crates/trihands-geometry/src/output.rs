@@ -1,7 +1,12 @@
-//! The one rule every trihands file writer applies before replacing an output path (see `docs/FILES.md`):
-//! a path that exists and is not a regular file is never replaced.
+//! The rules every trihands writer applies to its output paths (see `docs/FILES.md`):
+//! * a path that exists and is not a regular file is never replaced by a file write
+//!   ([`unsafe_output_reason`]);
+//! * one process at a time writes an output: [`OutputLock`] is an advisory lock file next to the output,
+//!   held with an OS file lock (`flock`), so it dies with the process that held it.
 
-use std::path::Path;
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
 
 /// Why `path` must not be replaced by a file write, or `None` when it is absent or a regular file.
 /// Symlinks are not followed: a symlink is refused whatever it points to.
@@ -23,9 +28,151 @@ pub fn unsafe_output_reason(path: &Path) -> std::io::Result<Option<&'static str>
     })
 }
 
+/// An advisory lock on an output path, held until dropped.
+///
+/// The lock file is the hidden sibling `.<name>.<purpose>.lock` of the output; it holds the pid of the
+/// holder (for the error message only). The lock itself is an OS file lock on that file, so a process that
+/// is killed releases it: a lock file left behind by a `kill -9` is taken over by the next writer. The file
+/// is removed when the lock is dropped (normal return, error return, or a panic unwinding through it).
+#[derive(Debug)]
+pub struct OutputLock {
+    path: PathBuf,
+    // Held open: closing it releases the OS lock.
+    _file: File,
+}
+
+impl OutputLock {
+    /// Takes the lock of `target` for `purpose` (a short tag, e.g. `write`), without waiting. If another
+    /// process (or another handle in this process) holds it, the error is of kind
+    /// [`std::io::ErrorKind::WouldBlock`] and names the output, the lock file and the holder's pid.
+    pub fn acquire(target: &Path, purpose: &str) -> std::io::Result<Self> {
+        let parent = target.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = target.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "output".into());
+        std::fs::create_dir_all(parent)?;
+        let path = parent.join(format!(".{name}.{purpose}.lock"));
+        // A lock holder removes the file before releasing it; whoever locked the removed file retries.
+        for _ in 0..16 {
+            if let Some(reason) = unsafe_output_reason(&path)? {
+                return Err(std::io::Error::other(format!("lock file {}: {reason}", path.display())));
+            }
+            let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path)?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let mut text = String::new();
+                    let _ = file.read_to_string(&mut text);
+                    let holder = text.trim().parse::<u32>().map(|p| format!("pid {p}")).unwrap_or("a process".into());
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::WouldBlock,
+                        format!(
+                            "{} is being written by another trihands process ({holder}, lock file {}); wait for \
+                             it to finish or choose another output",
+                            target.display(),
+                            path.display()
+                        ),
+                    ));
+                }
+                Err(std::fs::TryLockError::Error(e)) => return Err(e),
+            }
+            if same_file(&file, &path) {
+                file.set_len(0)?;
+                file.write_all(format!("{}\n", std::process::id()).as_bytes())?;
+                return Ok(Self { path, _file: file });
+            }
+        }
+        Err(std::io::Error::other(format!("could not take the lock file {}", path.display())))
+    }
+
+    /// The lock file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for OutputLock {
+    fn drop(&mut self) {
+        // Removed while still locked, so nobody can lock this file and believe it current.
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+#[cfg(unix)]
+fn same_file(file: &File, path: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (file.metadata(), std::fs::symlink_metadata(path)) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
+#[cfg(not(unix))]
+fn same_file(_file: &File, path: &Path) -> bool {
+    path.is_file()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_second_writer_is_refused_until_the_first_is_done() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("ckpt");
+        let first = OutputLock::acquire(&out, "write").unwrap();
+        let lock_file = first.path().to_path_buf();
+        assert_eq!(lock_file, dir.path().join(".ckpt.write.lock"));
+        // Another thread (another open file description) cannot take it.
+        let err = std::thread::scope(|s| s.spawn(|| OutputLock::acquire(&out, "write").unwrap_err()).join().unwrap());
+        assert_eq!(err.kind(), std::io::ErrorKind::WouldBlock);
+        let msg = err.to_string();
+        assert!(msg.contains(&format!("pid {}", std::process::id())) && msg.contains("ckpt"), "{msg}");
+        // Another purpose is another lock.
+        drop(OutputLock::acquire(&out, "run").unwrap());
+        drop(first);
+        assert!(!lock_file.exists(), "the lock file is removed on release");
+        drop(OutputLock::acquire(&out, "write").unwrap());
+    }
+
+    #[test]
+    fn many_threads_one_winner_at_a_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("set");
+        let holders = std::sync::atomic::AtomicUsize::new(0);
+        std::thread::scope(|s| {
+            for _ in 0..8 {
+                s.spawn(|| {
+                    for _ in 0..50 {
+                        if let Ok(l) = OutputLock::acquire(&out, "write") {
+                            let n = holders.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                            assert_eq!(n, 0, "two holders at once");
+                            std::thread::yield_now();
+                            holders.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
+                            drop(l);
+                        }
+                    }
+                });
+            }
+        });
+    }
+
+    #[test]
+    fn a_stale_lock_file_is_taken_over() {
+        // What a killed process leaves: the file, with its pid, but no OS lock.
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        std::fs::write(dir.path().join(".out.write.lock"), b"999999999\n").unwrap();
+        let l = OutputLock::acquire(&out, "write").unwrap();
+        assert_eq!(std::fs::read_to_string(l.path()).unwrap().trim(), std::process::id().to_string());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_symlink_as_lock_file_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        std::os::unix::fs::symlink(dir.path().join("elsewhere"), dir.path().join(".out.write.lock")).unwrap();
+        assert!(OutputLock::acquire(&dir.path().join("out"), "write").is_err());
+        assert!(!dir.path().join("elsewhere").exists());
+    }
 
     #[test]
     fn only_absent_paths_and_regular_files_may_be_replaced() {

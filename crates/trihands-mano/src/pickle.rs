@@ -166,16 +166,111 @@ fn latin1(bytes: &[u8]) -> String {
     bytes.iter().map(|&c| char::from(c)).collect()
 }
 
-/// Unpickles `data` into a [`Value`] without executing anything.
+/// Deepest nesting of containers (tuples, lists, dicts, objects) an unpickled value may have: deeper
+/// values (or cyclic ones) are refused, so nothing that walks or drops them recursively can overflow.
+pub const MAX_NESTING: usize = 256;
+/// Most container visits while checking the nesting (shared sub-values are visited once per path).
+const MAX_VISITS: usize = 10_000_000;
+
+/// Unpickles `data` into a [`Value`] without executing anything. The result nests at most
+/// [`MAX_NESTING`] containers deep and has no cycles; intermediate values are released without recursion,
+/// whatever the file holds.
 pub fn unpickle(data: &[u8]) -> Result<Value, PickleError> {
-    let mut r = Reader { data, pos: 0 };
     let mut stack: Vec<Value> = Vec::new();
     let mut memo: HashMap<u64, Value> = HashMap::new();
+    let result = run_unpickle(data, &mut stack, &mut memo).and_then(|v| match check_nesting(&v) {
+        Ok(()) => Ok(v),
+        Err(reason) => {
+            dismantle(vec![v]);
+            Err(PickleError { offset: data.len(), reason })
+        }
+    });
+    let mut rest: Vec<Value> = stack.drain(..).collect();
+    rest.extend(memo.drain().map(|(_, v)| v));
+    dismantle(rest);
+    result
+}
+
+/// Children of a container value (clones of the `Rc`s), empty for scalars.
+fn children(v: &Value) -> Vec<Value> {
+    match v {
+        Value::Tuple(t) => t.as_ref().clone(),
+        Value::List(l) => l.borrow().clone(),
+        Value::Dict(d) => d.borrow().iter().flat_map(|(k, v)| [k.clone(), v.clone()]).collect(),
+        Value::Object(o) => {
+            let o = o.borrow();
+            o.args.iter().cloned().chain(o.state.clone()).collect()
+        }
+        _ => Vec::new(),
+    }
+}
+
+fn is_container(v: &Value) -> bool {
+    matches!(v, Value::Tuple(_) | Value::List(_) | Value::Dict(_) | Value::Object(_))
+}
+
+/// Iteratively checks that `v` nests at most [`MAX_NESTING`] containers deep (a cycle never ends, so it
+/// fails too).
+fn check_nesting(v: &Value) -> Result<(), String> {
+    let mut work: Vec<(Value, usize)> = vec![(v.clone(), 1)];
+    let mut visits = 0usize;
+    while let Some((x, depth)) = work.pop() {
+        visits += 1;
+        if visits > MAX_VISITS {
+            return Err(format!("more than {MAX_VISITS} nested containers"));
+        }
+        for c in children(&x).into_iter().filter(is_container) {
+            if depth + 1 > MAX_NESTING {
+                return Err(format!("containers nested deeper than {MAX_NESTING} (or a cycle)"));
+            }
+            work.push((c, depth + 1));
+        }
+    }
+    Ok(())
+}
+
+/// Drops values without recursing: the contents of every container this holds the last reference to
+/// are moved onto a work list first. (Shared containers are only released, and cycles leak.)
+fn dismantle(mut work: Vec<Value>) {
+    while let Some(v) = work.pop() {
+        match v {
+            Value::Tuple(t) => {
+                if let Ok(items) = Rc::try_unwrap(t) {
+                    work.extend(items);
+                }
+            }
+            Value::List(l) => {
+                if let Ok(cell) = Rc::try_unwrap(l) {
+                    work.extend(cell.into_inner());
+                }
+            }
+            Value::Dict(d) => {
+                if let Ok(cell) = Rc::try_unwrap(d) {
+                    for (k, v) in cell.into_inner() {
+                        work.push(k);
+                        work.push(v);
+                    }
+                }
+            }
+            Value::Object(o) => {
+                if let Ok(cell) = Rc::try_unwrap(o) {
+                    let o = cell.into_inner();
+                    work.extend(o.args);
+                    work.extend(o.state);
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+fn run_unpickle(data: &[u8], stack: &mut Vec<Value>, memo: &mut HashMap<u64, Value>) -> Result<Value, PickleError> {
+    let mut r = Reader { data, pos: 0 };
     loop {
         let offset = r.pos;
         let fail = |reason: String| PickleError { offset, reason };
         let op = r.u8().map_err(fail)?;
-        step(op, &mut r, &mut stack, &mut memo).map_err(fail)?;
+        step(op, &mut r, stack, memo).map_err(fail)?;
         if op == b'.' {
             return match (stack.pop(), stack.is_empty()) {
                 (Some(v), true) => Ok(v),
@@ -660,6 +755,31 @@ fn sparse_from_state(class: &str, state: &Value) -> Result<NdArray, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the mutation suite: deeply nested containers overflowed the stack when dropped.
+    #[test]
+    fn deep_nesting_is_refused_without_recursion() {
+        for (open, close) in [(b'(', b't'), (b']', b'a')] {
+            let n = 300_000;
+            let mut p = vec![0x80, 2];
+            p.extend(std::iter::repeat_n(open, n));
+            p.extend(std::iter::repeat_n(close, if open == b']' { n - 1 } else { n }));
+            p.push(b'.');
+            let err = unpickle(&p).unwrap_err();
+            assert!(err.reason.contains("nested deeper"), "{err:?}");
+            // Truncated: the error path releases the half-built stack without recursion too.
+            assert!(unpickle(&p[..p.len() - 1]).is_err());
+        }
+        // A list that contains itself (through the memo) is a cycle: refused, not looped over.
+        let cyclic = [0x80, 2, b']', b'q', 0, b'h', 0, b'a', b'.'];
+        assert!(unpickle(&cyclic).is_err());
+        // Nesting within the bound still reads.
+        let mut p = vec![0x80, 2];
+        p.extend(std::iter::repeat_n(b'(', 100));
+        p.extend(std::iter::repeat_n(b't', 100));
+        p.push(b'.');
+        assert!(unpickle(&p).is_ok());
+    }
 
     #[test]
     fn builds_plain_containers() {

@@ -307,6 +307,11 @@ pub struct PolicyConfig {
     pub augment: Option<trihands_dataset::image::Augment>,
 }
 
+/// Largest width, depth, count or size any field of a [`PolicyConfig`] may have.
+pub const MAX_DIM: usize = 1 << 16;
+/// Most parameters a [`PolicyConfig`] may describe (a rough count by [`PolicyConfig::validate`]).
+pub const MAX_PARAMS: u64 = 8_000_000_000;
+
 impl PolicyConfig {
     /// The CPU test configuration (≈0.2M parameters).
     pub fn tiny() -> Self {
@@ -388,8 +393,76 @@ impl PolicyConfig {
         self.wrist_image_size / self.vision.patch_size.max(1)
     }
 
-    /// Checks the whole configuration.
+    /// Checks the whole configuration, sizes included: every width, depth and count is bounded (see
+    /// [`MAX_DIM`]) and the parameter count at most [`MAX_PARAMS`], so a damaged or hostile `config.json`
+    /// is refused before anything is allocated.
     pub fn validate(&self) -> Result<()> {
+        let v = &self.vision;
+        let b = &self.backbone;
+        let dims = [
+            ("vision.hidden_size", v.hidden_size),
+            ("vision.intermediate_size", v.intermediate_size),
+            ("vision.num_attention_heads", v.num_attention_heads),
+            ("vision.image_size", v.image_size),
+            ("vision.patch_size", v.patch_size),
+            ("vision.num_channels", v.num_channels),
+            ("vision.num_hidden_layers", v.num_hidden_layers),
+            ("wrist_image_size", self.wrist_image_size),
+            ("backbone.depth", b.depth),
+            ("backbone.num_heads", b.num_heads),
+            ("backbone.num_kv_heads", b.num_kv_heads),
+            ("backbone.head_dim", b.head_dim),
+            ("backbone.vision.width", b.vision.width),
+            ("backbone.vision.mlp_dim", b.vision.mlp_dim),
+            ("backbone.proprio.width", b.proprio.width),
+            ("backbone.proprio.mlp_dim", b.proprio.mlp_dim),
+            ("backbone.action.width", b.action.width),
+            ("backbone.action.mlp_dim", b.action.mlp_dim),
+            ("heads.hidden", self.heads.hidden),
+            ("heads.layers", self.heads.layers),
+            ("human.action_dim", self.human.action_dim),
+            ("human.proprio_dim", self.human.proprio_dim),
+            ("robot.action_dim", self.robot.action_dim),
+            ("robot.proprio_dim", self.robot.proprio_dim),
+            ("horizon", self.horizon),
+            ("execute", self.execute),
+            ("flow.num_steps", self.flow.num_steps),
+        ];
+        for (name, d) in dims {
+            if d > MAX_DIM {
+                return Err(PolicyError::Config(format!("{name} = {d} is more than {MAX_DIM}")));
+            }
+            // Every size but the vision tower's depth must be at least 1.
+            if d == 0 && name != "vision.num_hidden_layers" {
+                return Err(PolicyError::Config(format!("{name} must be at least 1")));
+            }
+        }
+        for (name, x) in [
+            ("vision.layer_norm_eps", v.layer_norm_eps),
+            ("backbone.rope_theta", b.rope_theta),
+            ("heads.leaky_slope", self.heads.leaky_slope),
+        ] {
+            if !x.is_finite() {
+                return Err(PolicyError::Config(format!("{name} = {x} is not finite")));
+            }
+        }
+        // Dimensions ≤ 2^16: products of four stay far below u128's range.
+        let wide = |d: usize| d as u128;
+        let rough =
+            wide(v.num_hidden_layers) * wide(v.hidden_size) * (4 * wide(v.hidden_size) + 2 * wide(v.intermediate_size))
+                + wide(v.image_size / v.patch_size.max(1)).pow(2) * wide(v.hidden_size)
+                + wide(b.depth)
+                    * [b.vision, b.proprio, b.action]
+                        .iter()
+                        .map(|e| {
+                            wide(e.width)
+                                * (wide(b.num_heads + 2 * b.num_kv_heads) * wide(b.head_dim) * 2 + 3 * wide(e.mlp_dim))
+                        })
+                        .sum::<u128>()
+                + wide(self.heads.layers) * wide(self.heads.hidden) * wide(self.heads.hidden);
+        if rough > u128::from(MAX_PARAMS) {
+            return Err(PolicyError::Config(format!("about {rough} parameters, more than {MAX_PARAMS}")));
+        }
         self.vision.validate()?;
         self.backbone.validate()?;
         if !self.wrist_image_size.is_multiple_of(self.vision.patch_size) || self.wrist_image_size == 0 {

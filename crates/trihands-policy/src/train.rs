@@ -31,7 +31,7 @@ use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
+use trihands_geometry::output::OutputLock;
 
 use crate::batch::{PolicyStats, TrainBatch};
 use crate::config::{Embodiment, PolicyConfig, Variant};
@@ -498,6 +498,8 @@ pub(crate) fn write_checkpoint(
     fill: impl FnOnce(&Path) -> Result<()>,
 ) -> Result<()> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
+    // One writer at a time: a second save to the same folder (another process or thread) is refused.
+    let _lock = OutputLock::acquire(dir, "write").map_err(|e| PolicyError::io(dir, e))?;
     let target = inspect_checkpoint_target(dir)?;
     let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     fs::create_dir_all(parent).map_err(|e| PolicyError::io(parent, e))?;
@@ -642,10 +644,7 @@ pub fn inspect_checkpoint_target(dir: &Path) -> Result<CheckpointTarget> {
 
 /// SHA-256 (lower-case hex) of a file.
 pub fn sha256_file(path: &Path) -> Result<String> {
-    let mut f = fs::File::open(path).map_err(|e| PolicyError::io(path, e))?;
-    let mut h = Sha256::new();
-    std::io::copy(&mut f, &mut h).map_err(|e| PolicyError::io(path, e))?;
-    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+    trihands_geometry::integrity::sha256_file(path).map_err(|e| PolicyError::io(path, e))
 }
 
 /// Reads `dir`'s manifest and checks the SHA-256 of each file of `needed` (each must be listed). Errors:

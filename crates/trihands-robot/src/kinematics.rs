@@ -405,8 +405,69 @@ pub struct ArmModel {
     zero: Option<ZeroConvention>,
 }
 
+/// Deepest element nesting accepted in a URDF (real ones nest about 4 deep); the XML parser recurses.
+pub const MAX_URDF_NESTING: usize = 64;
+/// Largest URDF file read.
+pub const MAX_URDF_BYTES: u64 = 64 << 20;
+
+/// The deepest element nesting of an XML text, counted without parsing (comments, processing
+/// instructions, declarations and CDATA skipped; quoted attribute values may hold `>`), or `None` once it
+/// passes `limit`.
+fn xml_nesting(text: &str, limit: usize) -> Option<usize> {
+    let b = text.as_bytes();
+    let (mut i, mut depth, mut deepest) = (0, 0usize, 0usize);
+    let skip_to = |from: usize, end: &[u8]| {
+        b[from..].windows(end.len()).position(|w| w == end).map_or(b.len(), |k| from + k + end.len())
+    };
+    while i < b.len() {
+        if b[i] != b'<' {
+            i += 1;
+            continue;
+        }
+        let rest = &b[i..];
+        if rest.starts_with(b"<!--") {
+            i = skip_to(i + 4, b"-->");
+        } else if rest.starts_with(b"<![CDATA[") {
+            i = skip_to(i + 9, b"]]>");
+        } else if rest.starts_with(b"<?") {
+            i = skip_to(i + 2, b"?>");
+        } else if rest.starts_with(b"<!") {
+            i = skip_to(i + 2, b">");
+        } else {
+            let closing = rest.get(1) == Some(&b'/');
+            let mut j = i + 1;
+            let mut quote = None;
+            while j < b.len() {
+                match (quote, b[j]) {
+                    (None, q @ (b'"' | b'\'')) => quote = Some(q),
+                    (Some(q), c) if c == q => quote = None,
+                    (None, b'>') => break,
+                    _ => {}
+                }
+                j += 1;
+            }
+            let self_closing = j > i && b.get(j - 1) == Some(&b'/');
+            if closing {
+                depth = depth.saturating_sub(1);
+            } else if !self_closing {
+                depth += 1;
+                deepest = deepest.max(depth);
+                if deepest > limit {
+                    return None;
+                }
+            }
+            i = j + 1;
+        }
+    }
+    Some(deepest)
+}
+
 fn parse_urdf(text: &str, origin: &Path) -> Result<urdf_rs::Robot> {
-    urdf_rs::read_from_string(text).map_err(|e| RobotError::Urdf { path: origin.to_path_buf(), message: e.to_string() })
+    let err = |message: String| RobotError::Urdf { path: origin.to_path_buf(), message };
+    if xml_nesting(text, MAX_URDF_NESTING).is_none() {
+        return Err(err(format!("elements nested deeper than {MAX_URDF_NESTING}")));
+    }
+    urdf_rs::read_from_string(text).map_err(|e| err(e.to_string()))
 }
 
 impl ArmModel {
@@ -435,6 +496,13 @@ impl ArmModel {
     /// Any 6-joint arm from a URDF file, with the file's own limits, no TCP offset, and no declared
     /// joint-zero convention.
     pub fn from_urdf_file(path: &Path, base_link: &str, flange_link: &str) -> Result<Self> {
+        let meta = std::fs::metadata(path).map_err(|source| RobotError::Io { path: path.to_path_buf(), source })?;
+        if meta.len() > MAX_URDF_BYTES {
+            return Err(RobotError::Urdf {
+                path: path.to_path_buf(),
+                message: format!("{} bytes, more than the {MAX_URDF_BYTES} a URDF may have", meta.len()),
+            });
+        }
         let text =
             std::fs::read_to_string(path).map_err(|source| RobotError::Io { path: path.to_path_buf(), source })?;
         let robot = parse_urdf(&text, path)?;
@@ -523,6 +591,18 @@ pub fn check_finite(q: &Joints) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn xml_nesting_is_counted_without_parsing() {
+        assert_eq!(
+            super::xml_nesting("<?xml version=\"1.0\"?><robot a='>'><link/><!-- <x> --><j><o/></j></robot>", 64),
+            Some(2)
+        );
+        let deep = format!("<robot>{}{}</robot>", "<a>".repeat(100), "</a>".repeat(100));
+        assert_eq!(super::xml_nesting(&deep, 64), None);
+        let err = super::parse_urdf(&deep, std::path::Path::new("deep.urdf")).unwrap_err();
+        assert!(err.to_string().contains("nested deeper"), "{err}");
+    }
+
     use super::*;
 
     #[test]

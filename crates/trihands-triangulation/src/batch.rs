@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use trihands_geometry::output::OutputLock;
 
 use crate::error::{Result, TriangulationError};
 use crate::io::{read_take, summary_path, take_is_complete, write_atomic, write_take_outputs};
@@ -186,6 +187,13 @@ pub fn run_takes_with(
     cfg.selection.validate()?;
     check_unique_names(inputs)?;
     std::fs::create_dir_all(out_dir).map_err(|e| TriangulationError::io(out_dir, e))?;
+    let file = match shard {
+        Some(s) => format!("run_summary.shard-{}-of-{}.json", s.index, s.count),
+        None => "run_summary.json".into(),
+    };
+    let summary_file = out_dir.join(file);
+    // One run per output folder and shard at a time; a second one is refused before any take starts.
+    let _run_lock = OutputLock::acquire(&summary_file, "run").map_err(|e| TriangulationError::io(out_dir, e))?;
     let mine: Vec<&PathBuf> =
         inputs.iter().enumerate().filter(|(k, _)| shard.is_none_or(|s| s.contains(*k))).map(|(_, p)| p).collect();
     let counter = AtomicUsize::new(0);
@@ -194,8 +202,20 @@ pub fn run_takes_with(
         .par_iter()
         .map(|path| {
             let name = take_name(path);
+            // Each take's outputs are written by one process at a time (overlapping shards or runs): the
+            // other one reports the take failed, naming the holder.
+            let lock = if stop.load(Ordering::SeqCst) {
+                None
+            } else {
+                Some(OutputLock::acquire(&out_dir.join(&name), "write"))
+            };
             let status = if stop.load(Ordering::SeqCst) {
                 TakeStatus::NotRun
+            } else if let Some(Err(e)) = &lock {
+                if !options.keep_going {
+                    stop.store(true, Ordering::SeqCst);
+                }
+                TakeStatus::Failed { error: format!("{}: {e}", out_dir.join(&name).display()) }
             } else if take_is_complete(out_dir, &name).is_ok() {
                 TakeStatus::Skipped
             } else {
@@ -216,6 +236,7 @@ pub fn run_takes_with(
                     }
                 }
             };
+            drop(lock);
             let run = TakeRun { path: path.to_path_buf(), name, status };
             counter.fetch_add(1, Ordering::Relaxed);
             on_take(&run);
@@ -231,11 +252,7 @@ pub fn run_takes_with(
             TakeStatus::NotRun => summary.not_run += 1,
         }
     }
-    let file = match shard {
-        Some(s) => format!("run_summary.shard-{}-of-{}.json", s.index, s.count),
-        None => "run_summary.json".into(),
-    };
-    let path = out_dir.join(file);
+    let path = summary_file;
     let json = serde_json::to_vec_pretty(&summary).map_err(|e| TriangulationError::parse(&path, "-", e))?;
     write_atomic(&path, &json)?;
     Ok(summary)

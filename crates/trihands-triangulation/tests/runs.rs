@@ -123,3 +123,40 @@ fn resume_redoes_takes_whose_parquet_is_missing_or_does_not_match_the_summary() 
         take_is_complete(&out, name).unwrap();
     }
 }
+
+#[test]
+fn concurrent_runs_on_one_output_one_wins() {
+    use trihands_geometry::output::OutputLock;
+    let dir = tempfile::tempdir().unwrap();
+    let takes = vec![small_take(dir.path(), "t1", 2), small_take(dir.path(), "t2", 2)];
+    let out = dir.path().join("out");
+    // Another process runs on the same output and shard: refused before any take starts.
+    let run_lock = OutputLock::acquire(&out.join("run_summary.json"), "run").unwrap();
+    let err = run(&takes, &out, true).unwrap_err();
+    assert!(err.to_string().contains("another trihands process"), "{err}");
+    assert!(!parquet_path(&out, "t1").exists());
+    drop(run_lock);
+    // Another run (say, an overlapping shard) is writing take t1: this run reports it failed, does t2.
+    let take_lock = OutputLock::acquire(&out.join("t1"), "write").unwrap();
+    let statuses = run(&takes, &out, true).unwrap();
+    match &statuses[0] {
+        TakeStatus::Failed { error } => assert!(error.contains("another trihands process"), "{error}"),
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(statuses[1], TakeStatus::Done { .. }), "{statuses:?}");
+    drop(take_lock);
+    // Two runs at once in threads: every take is done exactly once between them, and no lock file is left.
+    let results: Vec<_> = std::thread::scope(|s| {
+        let a = s.spawn(|| run(&takes, &out, true));
+        let b = s.spawn(|| run(&takes, &out, true));
+        vec![a.join().unwrap(), b.join().unwrap()]
+    });
+    assert!(results.iter().any(|r| r.is_ok()), "{results:?}");
+    assert!(take_is_complete(&out, "t1").is_ok() && take_is_complete(&out, "t2").is_ok());
+    let locks: Vec<String> = fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".lock"))
+        .collect();
+    assert!(locks.is_empty(), "{locks:?}");
+}

@@ -1,5 +1,5 @@
 //! `trihands dataset`: build human training sets, import robot datasets, compute stats, plot marginals,
-//! inspect datasets.
+//! inspect and verify datasets.
 
 use std::path::PathBuf;
 
@@ -199,6 +199,103 @@ enum DatasetCommand {
         /// Dataset root.
         input: PathBuf,
     },
+    /// Check the checksums of a trihands training set or LeRobot dataset folder, a policy checkpoint folder
+    /// or a stats shard, then read it, and print what was checked. Exit status: 0 when everything was
+    /// verified; 1 on a mismatch or a file that does not read (the error names the file); 2 when there is
+    /// nothing to verify (a foreign LeRobot dataset, a stats JSON: no trihands checksums), though it reads.
+    Verify {
+        /// Dataset or checkpoint folder, or stats shard file.
+        path: PathBuf,
+    },
+}
+
+/// What `dataset verify` concluded when it did not fail.
+#[derive(Debug, PartialEq, Eq)]
+enum Verified {
+    /// Every checksum matched.
+    All,
+    /// It reads, but carries no trihands checksums.
+    NothingToVerify,
+}
+
+fn verify(path: &std::path::Path) -> anyhow::Result<Verified> {
+    use trihands_dataset::integrity::{Verification, verify_dataset};
+    use trihands_policy::train::{CHECKPOINT_FILES, MANIFEST_FILE, verify_checkpoint};
+    let meta = std::fs::symlink_metadata(path).with_context(|| format!("{}", path.display()))?;
+    if meta.is_dir() && path.join(MANIFEST_FILE).exists() {
+        let m = verify_checkpoint(path, &CHECKPOINT_FILES)?;
+        println!("{}: trihands checkpoint, step {}", path.display(), m.step);
+        for f in CHECKPOINT_FILES {
+            println!("  ok  {f}  sha256 {}", m.files.get(f).map(String::as_str).unwrap_or_default());
+        }
+        println!("verified: {} files", CHECKPOINT_FILES.len());
+        return Ok(Verified::All);
+    }
+    if meta.is_dir() && path.join("meta/info.json").exists() {
+        let v = verify_dataset(path)?;
+        if let Verification::Verified { files, bytes } = &v {
+            println!("{}: {} files, {bytes} bytes", path.display(), files.len());
+            for f in files {
+                println!("  ok  {f}");
+            }
+        }
+        if path.join("meta/trihands.json").exists() {
+            let set = TrainSet::open(path)?;
+            println!(
+                "trihands training set ({}): {} episodes, {} samples, stats read",
+                embodiment_label(set.meta.embodiment),
+                set.dataset.episodes.len(),
+                set.len()
+            );
+        } else {
+            let ds = LeRobotDataset::open(path)?;
+            println!("LeRobot {:?} dataset: {} episodes, {} frames", ds.version, ds.episodes.len(), ds.frames.len());
+        }
+        return Ok(match v {
+            Verification::Verified { files, .. } => {
+                println!("verified: {} files", files.len());
+                Verified::All
+            }
+            Verification::NoManifest => {
+                println!(
+                    "not verified: no {} (a foreign LeRobot dataset, or one written by an older trihands); it reads",
+                    trihands_dataset::integrity::CHECKSUMS_FILE
+                );
+                Verified::NothingToVerify
+            }
+        });
+    }
+    if meta.is_file() {
+        let mut head = [0u8; 32];
+        let n = std::io::Read::read(&mut std::fs::File::open(path)?, &mut head)?;
+        if head[..n].starts_with(b"trihands-stats-shard/") {
+            let shard = StatsShard::load(path)?;
+            println!(
+                "{}: stats shard {} of {:?} ({}), {} samples, {} chunk steps; checksum ok",
+                path.display(),
+                shard.header.shard,
+                shard.header.feature,
+                shard.header.source,
+                shard.header.samples,
+                shard.accumulator.count()
+            );
+            println!("verified: 1 file");
+            return Ok(Verified::All);
+        }
+        if head[..n].trim_ascii_start().starts_with(b"{") {
+            let file = StatsFile::load(path)?;
+            println!("{}: stats file ({}, {} features); it reads", path.display(), file.source, file.features.len());
+            println!(
+                "not verified: a stats JSON carries no checksum of its own (inside a training set or a checkpoint \
+                 it is covered by theirs)"
+            );
+            return Ok(Verified::NothingToVerify);
+        }
+    }
+    anyhow::bail!(
+        "{}: not a trihands training set, LeRobot dataset, checkpoint or stats shard (nothing was verified)",
+        path.display()
+    )
 }
 
 fn progress(len: u64, what: &str) -> ProgressBar {
@@ -333,6 +430,14 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
                 .with_context(|| format!("writing {}", json_path.display()))?;
             println!("wrote {} and {}", out.display(), json_path.display());
         }
+        DatasetCommand::Verify { path } => match verify(path) {
+            Ok(Verified::All) => {}
+            Ok(Verified::NothingToVerify) => std::process::exit(2),
+            Err(e) => {
+                println!("FAILED: {e:#}");
+                return Err(e);
+            }
+        },
         DatasetCommand::Inspect { input } => {
             let ds = LeRobotDataset::open(input)?;
             println!(
@@ -449,6 +554,6 @@ mod tests {
         let junk = dir.path().join("junk.state");
         std::fs::write(&junk, b"not a state").unwrap();
         let err = run(&cli(&["stats-merge", junk.to_str().unwrap()]).unwrap()).unwrap_err();
-        assert!(err.to_string().contains("not a `trihands-stats-shard/1`"), "{err}");
+        assert!(err.to_string().contains("not a `trihands-stats-shard/2`"), "{err}");
     }
 }

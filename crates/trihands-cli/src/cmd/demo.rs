@@ -52,6 +52,9 @@ pub struct DemoArgs {
 /// Runs `trihands demo`.
 pub fn run(args: &DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    // One demo per --out at a time (its stages replace folders under it).
+    let _run_lock = trihands_geometry::output::OutputLock::acquire(&args.out, "run")
+        .with_context(|| format!("--out {}", args.out.display()))?;
     let mut report = String::from("# trihands demo report\n\n");
     let start = Instant::now();
     let mut scale = world::Scale::new(args.quick);

@@ -45,7 +45,8 @@ pub enum PolicyCommand {
     ///
     /// --out must be absent, an empty folder, or a trihands checkpoint (replaced only with --force, or when
     /// it is the --resume folder). A file, a symlink, or a folder that is not a trihands checkpoint (or that
-    /// holds files trihands did not write) is refused before training starts, and nothing is changed.
+    /// holds files trihands did not write) is refused before training starts, and nothing is changed. A
+    /// second `policy train` with the same --out while one runs is refused (lock file `.<out>.run.lock`).
     Train {
         /// Checkpoint folder (written atomically with a checksum manifest; also gets loss.csv, validation.csv
         /// and loss.png).
@@ -175,6 +176,9 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
             resume,
             device,
         } => {
+            // One training run per --out at a time: a second one is refused here, before any work.
+            let _run_lock = trihands_geometry::output::OutputLock::acquire(out, "run")
+                .with_context(|| format!("--out {}", out.display()))?;
             check_out(out, resume.as_deref(), *force)?;
             let dev = parse_device(device)?;
             let mut trainer = match resume {

@@ -217,6 +217,8 @@ pub fn robot_stage(out: &Path, w: &mut World) -> Result<String> {
 /// imports them as the robot training set `out/datasets/robot`.
 pub fn record_robot_demos(out: &Path, w: &mut World, episodes: Vec<DemoEpisode>) -> Result<String> {
     let dir = out.join("robot");
+    // Refused before any work: folders in the way that the demo did not write.
+    check_replaceable(&[&dir.join("demos"), &out.join("datasets/robot")])?;
     std::fs::create_dir_all(&dir)?;
     let pb = bar(episodes.len(), "robot demos");
     let mut outcomes = Vec::new();
@@ -240,10 +242,15 @@ pub fn record_robot_demos(out: &Path, w: &mut World, episodes: Vec<DemoEpisode>)
     pb.finish_and_clear();
     let frames: usize = outcomes.iter().map(|o| o.frames.len()).sum();
     let lerobot_dir = dir.join("demos");
-    if lerobot_dir.exists() {
-        std::fs::remove_dir_all(&lerobot_dir)?;
-    }
-    let ds = write_demonstrations(&outcomes, FPS, &lerobot_dir)?;
+    let mut written = None;
+    replace_dir(&lerobot_dir, |p| {
+        written =
+            Some(write_demonstrations(&outcomes, FPS, p).map_err(|e| {
+                trihands_dataset::DatasetError::InvalidInput(format!("writing the demonstrations: {e}"))
+            })?);
+        Ok(())
+    })?;
+    let ds = written.context("demonstrations not written")?;
     write_json(&dir.join(EPISODES_FILE), &episodes)?;
     if let Some(first) = outcomes.first().and_then(|o| o.frames.first()) {
         save_png(&trihands_sim::overlay::upscale_nearest(&first.observation.ego, 8)?, &dir.join("example_ego.png"))?;
@@ -262,7 +269,7 @@ pub fn record_robot_demos(out: &Path, w: &mut World, episodes: Vec<DemoEpisode>)
         },
         &build_config(),
     )?;
-    replace_dir(&out.join("datasets/robot"), |p| Ok(set.write(p)?))?;
+    replace_dir(&out.join("datasets/robot"), |p| set.write(p))?;
     let n = set.len();
     w.robot_set = Some(set);
     w.demo_episodes = episodes;
@@ -302,14 +309,24 @@ pub fn expert_style(seed: u64) -> MotionStyle {
     MotionStyle::robot_jittered(&mut rng)
 }
 
-fn replace_dir(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    if path.exists() {
-        std::fs::remove_dir_all(path).with_context(|| format!("removing {}", path.display()))?;
+/// Fails unless every path may be replaced by [`replace_dir`].
+fn check_replaceable(paths: &[&Path]) -> Result<()> {
+    for p in paths {
+        trihands_dataset::integrity::inspect_dataset_target(p)
+            .with_context(|| format!("{} (the demo only replaces what it wrote)", p.display()))?;
     }
+    Ok(())
+}
+
+/// Replaces a dataset folder the demo wrote before. A folder that is not a dataset trihands wrote (or holds
+/// anything trihands did not write) is refused and left as it is
+/// ([`trihands_dataset::integrity::inspect_dataset_target`], the rule of `policy train --out`).
+fn replace_dir(path: &Path, write: impl FnOnce(&Path) -> trihands_dataset::Result<()>) -> Result<()> {
     if let Some(parent) = path.parent() {
         std::fs::create_dir_all(parent)?;
     }
-    write(path)
+    trihands_dataset::integrity::replace_dataset(path, write)
+        .with_context(|| format!("replacing {} (the demo only replaces what it wrote)", path.display()))
 }
 
 /// What the human stages measured.
@@ -342,6 +359,7 @@ fn human_rig(seed: u64) -> HumanRigConfig {
 /// Stages: human demonstrations (scripted MANO hand, moving head, exo cameras, noisy 2-D keypoints) →
 /// triangulation → MANO fit → tool frames → the human training set with undistorted, extent-matched images.
 pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<String> {
+    check_replaceable(&[&out.join("datasets/human")])?;
     let dir = out.join("human");
     std::fs::create_dir_all(&dir)?;
     let model = ManoModel::load(model_path)?;
@@ -482,7 +500,7 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
     }
     let set =
         build_human(&episodes, FPS, &build_config(), serde_json::json!({ "source": "trihands-sim human demos" }))?;
-    replace_dir(&out.join("datasets/human"), |p| Ok(set.write(p)?))?;
+    replace_dir(&out.join("datasets/human"), |p| set.write(p))?;
     write_json(&dir.join("summary.json"), &report)?;
     let mean = |v: &[f64]| {
         v.iter().filter(|x| x.is_finite()).sum::<f64>() / v.iter().filter(|x| x.is_finite()).count().max(1) as f64
@@ -1314,6 +1332,44 @@ fn plot_success(table: &SuccessTable, path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The demo's stages replace their dataset folders only when trihands wrote them (issue 19): a user's
+    /// folder in the way is refused before any work, and left as it was.
+    #[test]
+    fn the_demo_replaces_only_the_folders_it_wrote() {
+        let dir = tempfile::tempdir().unwrap();
+        let robot = dir.path().join("datasets/robot");
+        std::fs::create_dir_all(&robot).unwrap();
+        std::fs::write(robot.join("thesis.tex"), b"mine").unwrap();
+        let mut w = World::new(Scale { robot_demos: 1, val_demos: 0, ..Scale::new(true) }).unwrap();
+        let err = format!("{:#}", robot_stage(dir.path(), &mut w).unwrap_err());
+        assert!(err.contains("only replaces what it wrote") && err.contains("not a dataset trihands wrote"), "{err}");
+        assert_eq!(std::fs::read(robot.join("thesis.tex")).unwrap(), b"mine");
+        assert!(!dir.path().join("robot/demos").exists(), "refused before recording");
+        let human = dir.path().join("datasets/human");
+        std::fs::create_dir_all(&human).unwrap();
+        std::fs::write(human.join("notes.md"), b"mine").unwrap();
+        let err = format!("{:#}", human_stage(dir.path(), &mut w, Path::new("no-model.npz")).unwrap_err());
+        assert!(err.contains("only replaces what it wrote"), "{err}");
+        assert!(human.join("notes.md").exists());
+        // A training set trihands wrote is replaced (twice over, nothing left behind).
+        let src = trihands_dataset::LeRobotDataset::open(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../fixtures/dataset/lerobot-tiny"
+        )))
+        .unwrap();
+        let set = import_robot(&src, &RobotImportConfig::default(), &build_config()).unwrap();
+        std::fs::remove_dir_all(&robot).unwrap();
+        for _ in 0..2 {
+            replace_dir(&robot, |p| set.write(p)).unwrap();
+        }
+        TrainSet::open(&robot).unwrap();
+        let names: Vec<String> = std::fs::read_dir(dir.path().join("datasets"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+    }
 
     /// Rung a of the diagnosis ladder: the demonstrations' own training chunks, read back from the stored
     /// training set and replayed through the policy's decoding and execution path, complete ≥ 95 % of the
