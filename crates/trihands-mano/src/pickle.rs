@@ -185,7 +185,7 @@ pub fn unpickle(data: &[u8]) -> Result<Value, PickleError> {
             Err(PickleError { offset: data.len(), reason })
         }
     });
-    let mut rest: Vec<Value> = stack.drain(..).collect();
+    let mut rest: Vec<Value> = std::mem::take(&mut stack);
     rest.extend(memo.drain().map(|(_, v)| v));
     dismantle(rest);
     result

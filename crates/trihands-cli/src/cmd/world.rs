@@ -85,7 +85,7 @@ impl Scale {
             Self {
                 robot_demos: 64,
                 human_demos: 16,
-                train_steps: 16_000,
+                train_steps: 10_000,
                 batch: 16,
                 eval_test: 20,
                 eval_train: 20,
