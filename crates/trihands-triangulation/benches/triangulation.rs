@@ -1,6 +1,7 @@
 //! Throughput of the triangulation pipeline (acceptance 5): 6 cameras (Aria Fisheye624 ego + 5 KB4 exo) ×
 //! 21 joints × both hands, σ = 1 px with ≈10 % gross outliers, full algorithm (all 31 subsets + Huber
-//! refinement), and the DLT alone (one thread, and both cores).
+//! refinement, default = robust: with the issue-15 plausibility checks), the same under the `paper` preset,
+//! the whole take (per-take checks and gap filling included), and the DLT alone (one thread, and both cores).
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -10,6 +11,7 @@ use nalgebra::{Matrix3x4, Point3, Vector2};
 use rayon::prelude::*;
 use trihands_geometry::CameraModel;
 use trihands_triangulation::dlt::{DltSolver, triangulate};
+use trihands_triangulation::pipeline::{TakeConfig, triangulate_take};
 use trihands_triangulation::select::{FrameCamera, HandKeypoints, SelectionConfig, SubsetSearch, triangulate_hand};
 use trihands_triangulation::synthetic::{SceneConfig, generate};
 use trihands_triangulation::take::usable_keypoints;
@@ -50,6 +52,22 @@ fn bench(c: &mut Criterion) {
             b.iter(|| if parallel { frames.par_iter().for_each(run) } else { frames.iter().for_each(run) })
         });
     }
+    // The paper preset (the checks off), for comparison with the default robust selection above.
+    let paper = SelectionConfig::paper();
+    g.bench_function(BenchmarkId::from_parameter("frames_largest_first_paper_rayon"), |b| {
+        b.iter(|| {
+            frames.par_iter().for_each(|(cams, kps)| {
+                for k in kps {
+                    black_box(triangulate_hand(cams, 0, k, &paper).ok());
+                }
+            })
+        })
+    });
+    // The whole take with the default configuration: per-frame selection and checks, then the per-take
+    // bone-length and velocity checks and gap filling.
+    g.bench_function(BenchmarkId::from_parameter("take_default_rayon"), |b| {
+        b.iter(|| black_box(triangulate_take(take, &TakeConfig::default()).ok()))
+    });
     // DLT alone: 6 views per point, normalised coordinates (undistortion excluded, as aniposelib's DLT-only figure).
     let mut points: Vec<PointViews> = Vec::new();
     for (f, (cams, _)) in frames.iter().enumerate() {

@@ -145,3 +145,106 @@ pub fn common_mpjpe(s: &SyntheticTake, methods: &[&Estimates]) -> Vec<(f64, usiz
 pub fn own_mpjpe(s: &SyntheticTake, est: &Estimates) -> (f64, usize) {
     crate::pipeline::mpjpe(est.iter().zip(&s.ground_truth).flat_map(|(e, g)| e.iter().zip(g.iter())))
 }
+
+/// Rig sizes of the issue-15 scenes (cameras, the ego camera included).
+pub const RIG_SIZES: [usize; 4] = [3, 4, 5, 6];
+/// Frames of each issue-15 scene.
+pub const RIG_FRAMES: usize = 90;
+/// Seed of the issue-15 scene of rig size `n` is `RIG_SEED + n`.
+pub const RIG_SEED: u64 = 1500;
+
+/// The issue-15 scene of a rig of `num_cameras` cameras: σ = 1 px, ≈ 10 % gross outliers, and near-epipolar
+/// outliers in two-view subsets on purpose ([`SceneConfig::epipolar_outliers`]).
+pub fn rig_scene(num_cameras: usize) -> Result<SyntheticTake> {
+    generate(&SceneConfig::epipolar_outliers(num_cameras, RIG_FRAMES, RIG_SEED + num_cameras as u64))
+}
+
+/// The committed aniposelib fixture of rig size `n`, relative to the repository root.
+pub fn rig_fixture_path(num_cameras: usize) -> String {
+    format!("fixtures/triangulation/rig{num_cameras}_aniposelib.json")
+}
+
+/// Error statistics (metres) of one method.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ErrorStats {
+    /// Joints that entered.
+    pub n: usize,
+    /// Mean (MPJPE).
+    pub mean: f64,
+    /// Median.
+    pub median: f64,
+    /// 99th percentile (nearest rank).
+    pub p99: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+impl ErrorStats {
+    /// Statistics of a sample of errors (NaN when empty).
+    pub fn of(errors: &[f64]) -> Self {
+        if errors.is_empty() {
+            return Self { n: 0, mean: f64::NAN, median: f64::NAN, p99: f64::NAN, max: f64::NAN };
+        }
+        let mut v = errors.to_vec();
+        let p = crate::pipeline::Percentiles::of(&mut v);
+        Self {
+            n: errors.len(),
+            mean: errors.iter().sum::<f64>() / errors.len() as f64,
+            median: p.p50,
+            p99: p.p99,
+            max: p.max,
+        }
+    }
+}
+
+/// Per-joint errors (metres) of a method's own estimates.
+pub fn own_errors(s: &SyntheticTake, est: &Estimates) -> Vec<f64> {
+    let mut out = Vec::new();
+    for (e, g) in est.iter().zip(&s.ground_truth) {
+        for h in 0..2 {
+            for j in 0..NUM_JOINTS {
+                if let Some(p) = e[h][j].filter(|p| p.iter().all(|v| v.is_finite())) {
+                    out.push((p - g[h][j]).norm());
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Per-joint errors (metres) of each method over the joints that **every** method estimated.
+pub fn common_errors(s: &SyntheticTake, methods: &[&Estimates]) -> Vec<Vec<f64>> {
+    let mut out = vec![Vec::new(); methods.len()];
+    for (f, gt) in s.ground_truth.iter().enumerate() {
+        for h in 0..2 {
+            for j in 0..NUM_JOINTS {
+                let ests: Vec<Option<Vector3<f64>>> = methods
+                    .iter()
+                    .map(|m| m.get(f).and_then(|x| x[h][j]).filter(|p| p.iter().all(|v| v.is_finite())))
+                    .collect();
+                if ests.iter().all(|e| e.is_some()) {
+                    for (k, e) in ests.iter().enumerate() {
+                        if let Some(e) = e {
+                            out[k].push((e - gt[h][j]).norm());
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Which joints of a row are output (bit j = joint j) and Σ_j (j+1)·(x + 2y + 3z) over them, the checksum
+/// `fixtures/triangulation/paper_selections.json` pins per hand-frame (`examples/paper_golden.rs` computes the
+/// same). Compare the sums with a tolerance: the last bits of a float result may differ between builds.
+pub fn joints_checksum(r: &crate::pipeline::HandFrameResult) -> (u32, f64) {
+    let (mut mask, mut sum) = (0u32, 0.0);
+    for (j, p) in r.joints_world.iter().enumerate() {
+        if let Some(p) = p {
+            mask |= 1 << j;
+            sum += (j + 1) as f64 * (p.x + 2.0 * p.y + 3.0 * p.z);
+        }
+    }
+    (mask, sum)
+}

@@ -9,6 +9,7 @@
 //! * [`dlt`] — DLT exactly as OpenCV / aniposelib (no normalisation or weights); three solvers.
 //! * [`refine`] — component-wise Huber refinement (Levenberg–Marquardt, analytic Jacobians).
 //! * [`select`] — the per-hand, per-frame subset search and drop reasons.
+//! * [`plausibility`] — the per-joint plausibility checks and their missing-joint reasons (issue 15).
 //! * [`temporal`] — linear gap filling (≤ 12 frames).
 //! * [`pipeline`] — a whole take (rayon over frames) and its summary.
 //! * [`take`], [`io`], [`batch`] — the take representation, readers (trihands take directory, Ego-Exo4D hand
@@ -59,6 +60,13 @@
 //!   filled linearly per joint; gaps are measured in frame numbers; leading/trailing gaps stay missing; filled
 //!   joints are flagged. Keypoints below `min_confidence` (default 0: all kept) are ignored.
 //!
+//! ## Presets: `robust` (default) and `paper`
+//! The default [`SelectionConfig`] adds per-joint plausibility checks to the paper's rule ([`plausibility`]:
+//! cheirality, depth range, left-out cameras of two-view subsets, per-take bone lengths, velocity), each with
+//! its own [`plausibility::MissingReason`] in `HandEstimate::missing` and `TakeSummary::missing_joints`.
+//! [`SelectionConfig::paper`] / [`TakeConfig::paper`] (`trihands triangulate --preset paper`) turn them off and
+//! reproduce the paper's rule exactly. Accuracy per rig size: docs/triangulation-accuracy.md.
+//!
 //! ## Drop reasons
 //! `not_annotated` (no record of the hand), `ego_pose_missing`, `ego_not_observed`, `too_few_cameras`
 //! (< `min_cameras` candidates), `no_valid_subset`. Non-finite keypoints are treated as missed detections.
@@ -71,6 +79,7 @@ pub mod error;
 pub mod io;
 pub mod joints;
 pub mod pipeline;
+pub mod plausibility;
 pub mod refine;
 pub mod select;
 pub mod synthetic;

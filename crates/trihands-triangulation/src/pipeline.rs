@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
 use crate::joints::{Hand, NUM_JOINTS};
+use crate::plausibility::{HandJoints, MissingReason, Plausibility, bone_outliers, bone_reference, velocity_outliers};
 use crate::select::{
     DropReason, HandEstimate, HandKeypoints, HandOutcome, NO_KEYPOINTS, SelectionConfig, triangulate_hand,
 };
@@ -31,6 +32,13 @@ pub struct TakeConfig {
 impl Default for TakeConfig {
     fn default() -> Self {
         Self { selection: SelectionConfig::default(), max_gap: DEFAULT_MAX_GAP, min_confidence: 0.0 }
+    }
+}
+
+impl TakeConfig {
+    /// The paper's rule without the plausibility checks ([`SelectionConfig::paper`]).
+    pub fn paper() -> Self {
+        Self { selection: SelectionConfig::paper(), ..Self::default() }
     }
 }
 
@@ -122,6 +130,10 @@ pub struct TakeSummary {
     pub huber_cost_dlt: f64,
     /// Huber cost after refinement.
     pub huber_cost_refined: f64,
+    /// Missing joints of the triangulated hand-frames by reason (before gap filling; the plausibility
+    /// checks' reasons included).
+    #[serde(default)]
+    pub missing_joints: BTreeMap<String, usize>,
 }
 
 /// All results of one take.
@@ -157,6 +169,8 @@ pub fn triangulate_take(take: &Take, cfg: &TakeConfig) -> Result<TakeResult> {
         })
         .collect::<Result<_>>()?;
     let frames: Vec<u64> = take.frames.iter().map(|f| f.frame).collect();
+    let mut per_frame = per_frame;
+    take_level_checks(&frames, &mut per_frame, &cfg.selection.plausibility);
     let mut rows = Vec::with_capacity(2 * frames.len());
     let mut summary = TakeSummary {
         take: take.name.clone(),
@@ -208,6 +222,9 @@ pub fn triangulate_take(take: &Take, cfg: &TakeConfig) -> Result<TakeResult> {
                     reproj.extend(e.reprojection_px.iter().copied().filter(|v| v.is_finite()));
                     summary.huber_cost_dlt += e.dlt_cost;
                     summary.huber_cost_refined += e.refined_cost;
+                    for r in e.missing.iter().flatten() {
+                        *summary.missing_joints.entry(r.name().to_string()).or_default() += 1;
+                    }
                 }
                 HandOutcome::Dropped(r) => *summary.dropped.entry(r.name().to_string()).or_default() += 1,
             }
@@ -230,6 +247,52 @@ pub fn triangulate_take(take: &Take, cfg: &TakeConfig) -> Result<TakeResult> {
     }
     summary.reprojection_px = Percentiles::of(&mut reproj);
     Ok(TakeResult { camera_names: take.cameras.iter().map(|c| c.name.clone()).collect(), rows, summary })
+}
+
+/// The per-take plausibility checks (`bone_length`, then `velocity`; [`crate::plausibility`]) on the
+/// per-frame outcomes, in place. The estimates' `reprojection_px` keep their per-frame values.
+fn take_level_checks(frames: &[u64], per_frame: &mut [[HandOutcome; 2]], plaus: &Plausibility) {
+    let remove = |e: &mut HandEstimate, j: usize, reason: MissingReason| {
+        e.joints[j] = None;
+        e.missing[j] = Some(reason);
+    };
+    for h in 0..2 {
+        if let Some(check) = &plaus.bones {
+            let hands: Vec<HandJoints> = per_frame
+                .iter()
+                .filter_map(|o| match &o[h] {
+                    HandOutcome::Estimated(e) => Some(e.joints),
+                    HandOutcome::Dropped(_) => None,
+                })
+                .collect();
+            let reference = bone_reference(&hands, check.min_samples);
+            for o in per_frame.iter_mut() {
+                if let HandOutcome::Estimated(e) = &mut o[h] {
+                    let out = bone_outliers(&e.joints, &reference, check);
+                    for j in (0..NUM_JOINTS).filter(|j| out & (1 << j) != 0) {
+                        remove(e, j, MissingReason::BoneLength);
+                    }
+                }
+            }
+        }
+        if let Some(check) = &plaus.velocity {
+            for j in 0..NUM_JOINTS {
+                let track: Vec<Option<Vector3<f64>>> = per_frame
+                    .iter()
+                    .map(|o| match &o[h] {
+                        HandOutcome::Estimated(e) => e.joints[j],
+                        HandOutcome::Dropped(_) => None,
+                    })
+                    .collect();
+                let out = velocity_outliers(frames, &track, check);
+                for (o, bad) in per_frame.iter_mut().zip(out) {
+                    if let (true, HandOutcome::Estimated(e)) = (bad, &mut o[h]) {
+                        remove(e, j, MissingReason::Velocity);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Mean per-joint position error (MPJPE, metres) of estimated joints against ground truth, and how many

@@ -18,6 +18,7 @@ use trihands_geometry::{AnyCamera, CameraModel, Pose};
 use crate::dlt::{DltSolver, NormalTerm, triangulate_normal};
 use crate::error::{Result, TriangulationError};
 use crate::joints::NUM_JOINTS;
+use crate::plausibility::{MissingReason, Plausibility};
 use crate::refine::{HuberOptions, PixelView, refine_point};
 
 /// Most cameras a rig may have (subsets are enumerated as bit masks: 2^(C−1) of them).
@@ -95,6 +96,9 @@ pub struct SelectionConfig {
     pub huber: HuberOptions,
     /// DLT solver.
     pub dlt: DltSolver,
+    /// Per-joint plausibility checks (issue 15; [`crate::plausibility`]). On by default; [`Self::paper`]
+    /// turns them off.
+    pub plausibility: Plausibility,
 }
 
 impl Default for SelectionConfig {
@@ -112,13 +116,35 @@ impl Default for SelectionConfig {
             refine: true,
             huber: HuberOptions::default(),
             dlt: DltSolver::InverseIteration,
+            plausibility: Plausibility::default(),
         }
     }
 }
 
 impl SelectionConfig {
+    /// The robust configuration (the default): the paper's rule plus every plausibility check.
+    pub fn robust() -> Self {
+        Self::default()
+    }
+
+    /// The paper's rule exactly, without the plausibility checks (for reproducing and comparing with the
+    /// paper): the same subsets and joints as before the checks existed.
+    pub fn paper() -> Self {
+        Self { plausibility: Plausibility::off(), ..Self::default() }
+    }
+
+    /// A named preset: `"robust"` (default) or `"paper"`.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "robust" | "default" => Some(Self::robust()),
+            "paper" => Some(Self::paper()),
+            _ => None,
+        }
+    }
+
     /// Checks that every value is in range.
     pub fn validate(&self) -> Result<()> {
+        self.plausibility.validate()?;
         let bad = |m: String| Err(TriangulationError::InvalidConfig(m));
         if !(self.threshold_fraction > 0.0 && self.threshold_fraction.is_finite()) {
             return bad(format!("threshold_fraction must be > 0, got {}", self.threshold_fraction));
@@ -202,6 +228,8 @@ pub struct HandEstimate {
     pub refined_cost: f64,
     /// Subsets evaluated.
     pub subsets_evaluated: usize,
+    /// Why each missing joint is missing (`None` for the output joints).
+    pub missing: [Option<MissingReason>; NUM_JOINTS],
 }
 
 impl HandEstimate {
@@ -547,11 +575,17 @@ fn finish(
     let members: Vec<&PreparedCamera<'_>> =
         (0..prepared.len()).filter(|&k| best.mask & (1 << k) != 0).filter_map(|k| prepared.get(k)).collect();
     let mut joints = [None; NUM_JOINTS];
+    let mut missing = [None; NUM_JOINTS];
     let (mut dlt_cost, mut refined_cost) = (0.0, 0.0);
     let mut views: Vec<PixelView<'_>> = Vec::with_capacity(members.len());
+    let plaus = &cfg.plausibility;
     for j in 0..NUM_JOINTS {
-        let Some(start) = best.points[j] else { continue };
+        let Some(start) = best.points[j] else {
+            missing[j] = Some(MissingReason::Untriangulable);
+            continue;
+        };
         if !best.pass[j] && !cfg.keep_failed_joints {
+            missing[j] = Some(MissingReason::Reprojection);
             continue;
         }
         views.clear();
@@ -575,7 +609,16 @@ fn finish(
             }
             start
         };
+        if let Some(reason) = depth_check(&members, j, &point, plaus) {
+            missing[j] = Some(reason);
+            continue;
+        }
         joints[j] = Some(point);
+    }
+    if let Some(check) = &plaus.left_out
+        && members.len() <= check.max_subset_cameras
+    {
+        left_out_veto(prepared, best.mask, &mut joints, &mut missing, check);
     }
     let mut reprojection_px = vec![f64::NAN; num_cameras];
     let mut subset = 0u32;
@@ -605,6 +648,81 @@ fn finish(
         dlt_cost,
         refined_cost,
         subsets_evaluated: evaluated,
+        missing,
+    }
+}
+
+/// The `cheirality` and `depth_range` checks of one joint in the subset cameras that observe it (bit 0 of
+/// the local masks, `prepared[0]`, is the ego camera).
+fn depth_check(
+    members: &[&PreparedCamera<'_>],
+    j: usize,
+    point: &Vector3<f64>,
+    plaus: &Plausibility,
+) -> Option<MissingReason> {
+    if plaus.min_depth_m.is_none() && plaus.max_depth_m.is_none() && plaus.max_ego_depth_m.is_none() {
+        return None;
+    }
+    let x = Point3::from(*point);
+    for (k, c) in members.iter().enumerate() {
+        if c.pixels[j].is_none() {
+            continue;
+        }
+        let z = (c.pose * x).z;
+        if plaus.min_depth_m.is_some_and(|d| z.is_nan() || z < d) {
+            return Some(MissingReason::Cheirality);
+        }
+        // Every subset contains the ego camera, and members keep the local order: members[0] is the ego camera.
+        let max = if k == 0 { plaus.max_ego_depth_m } else { plaus.max_depth_m };
+        if max.is_some_and(|d| z > d) {
+            return Some(MissingReason::DepthRange);
+        }
+    }
+    None
+}
+
+/// The `left_out_camera` check: the cameras outside `mask` that see the same hand veto the joints that
+/// reproject far from their observations (see [`crate::plausibility`]).
+fn left_out_veto(
+    prepared: &[PreparedCamera<'_>],
+    mask: u32,
+    joints: &mut [Option<Vector3<f64>>; NUM_JOINTS],
+    missing: &mut [Option<MissingReason>; NUM_JOINTS],
+    check: &crate::plausibility::LeftOutCheck,
+) {
+    let mut veto = 0u32;
+    for (k, c) in prepared.iter().enumerate() {
+        if mask & (1 << k) != 0 {
+            continue;
+        }
+        let mut err = [f64::NAN; NUM_JOINTS];
+        let (mut seen, mut agree) = (0usize, 0usize);
+        for j in 0..NUM_JOINTS {
+            let (Some(x), Some(obs)) = (joints[j], c.pixels[j]) else { continue };
+            let pc = c.pose * Point3::from(x);
+            let e = if pc.z > 0.0 {
+                c.camera.project(&pc.coords).map_or(f64::INFINITY, |px| (px - obs).norm())
+            } else {
+                f64::INFINITY
+            };
+            err[j] = e;
+            seen += 1;
+            agree += usize::from(e <= c.threshold);
+        }
+        if seen < check.min_witness_joints.max(1) || (agree as f64) < check.min_agreement * seen as f64 {
+            continue;
+        }
+        for (j, e) in err.iter().enumerate() {
+            if *e > check.factor * c.threshold {
+                veto |= 1 << j;
+            }
+        }
+    }
+    for j in 0..NUM_JOINTS {
+        if veto & (1 << j) != 0 {
+            joints[j] = None;
+            missing[j] = Some(MissingReason::LeftOutCamera);
+        }
     }
 }
 

@@ -51,6 +51,14 @@ pub struct SceneConfig {
     pub second_person_prob: f64,
     /// Probability, per frame and exo camera, that left and right are swapped.
     pub swap_prob: f64,
+    /// Probability, per frame and hand, of a **near-epipolar outlier in a two-view subset** (issue 15), made
+    /// on purpose: one exo camera `a` is kept clean except for one joint, whose keypoint is moved along the
+    /// epipolar line of the ego observation (to the projection of a point 0.5–20× the true depth on the ego
+    /// ray, ≥ 60 px from the truth, plus 0–6 px off the line); every other exo camera gets either a
+    /// whole-hand offset of 120–300 px or 3 isolated 60–300 px outliers of that hand, so that only the
+    /// two-camera subset {ego, a} passes the paper's rule and its outlier joint reprojects within τ_c.
+    /// Drawn from a separate stream, so 0 leaves every other draw of the scene unchanged.
+    pub epipolar_outlier_prob: f64,
 }
 
 impl Default for SceneConfig {
@@ -64,6 +72,7 @@ impl Default for SceneConfig {
             outlier_prob: 0.0,
             second_person_prob: 0.0,
             swap_prob: 0.0,
+            epipolar_outlier_prob: 0.0,
         }
     }
 }
@@ -85,6 +94,17 @@ impl SceneConfig {
             ..Self::default()
         }
     }
+
+    /// The issue-15 scenes: [`Self::noisy_with_outliers`] on a rig of `num_cameras` (3–6: the ego camera and
+    /// `num_cameras − 1` exo cameras) plus near-epipolar outliers in two-view subsets in 10 % of the
+    /// hand-frames.
+    pub fn epipolar_outliers(num_cameras: usize, num_frames: usize, seed: u64) -> Self {
+        Self {
+            num_exo: num_cameras.saturating_sub(1).max(1),
+            epipolar_outlier_prob: 0.10,
+            ..Self::noisy_with_outliers(num_frames, seed)
+        }
+    }
 }
 
 /// A synthetic take and its ground truth.
@@ -94,6 +114,8 @@ pub struct SyntheticTake {
     pub take: Take,
     /// Ground-truth world joints per frame and hand (right = 0, left = 1).
     pub ground_truth: Vec<[[Vector3<f64>; NUM_JOINTS]; 2]>,
+    /// The near-epipolar outliers made on purpose: (frame index, hand index, camera index, joint).
+    pub epipolar_outliers: Vec<(usize, usize, usize, usize)>,
 }
 
 /// Camera → world pose of a camera at `eye` looking at `target` (camera x right, y down, z forward; world z up).
@@ -198,6 +220,8 @@ pub fn generate(cfg: &SceneConfig) -> Result<SyntheticTake> {
         Normal::new(0.0, cfg.noise_px.max(0.0)).map_err(|e| crate::TriangulationError::InvalidConfig(e.to_string()))?;
     let mut frames = Vec::with_capacity(cfg.num_frames);
     let mut ground_truth = Vec::with_capacity(cfg.num_frames);
+    let mut erng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x15_0e91_9015);
+    let mut epipolar = Vec::new();
     for f in 0..cfg.num_frames {
         let t = f as f64 / 30.0;
         // Head: sways and turns slowly.
@@ -266,11 +290,85 @@ pub fn generate(cfg: &SceneConfig) -> Result<SyntheticTake> {
             hands[0].push(r);
             hands[1].push(l);
         }
+        if cfg.epipolar_outlier_prob > 0.0 {
+            for h in 0..2 {
+                if erng.random_bool(cfg.epipolar_outlier_prob.clamp(0.0, 1.0))
+                    && let Some((c, j)) = near_epipolar_outlier(&mut erng, &cameras, &ego_pose, &gt[h], &mut hands[h])
+                {
+                    epipolar.push((f, h, c, j));
+                }
+            }
+        }
         let [r, l] = hands;
         frames.push(TakeFrame { frame: f as u64, world_from_camera, hands: [Some(r), Some(l)] });
         ground_truth.push(gt);
     }
-    Ok(SyntheticTake { take: Take { name: format!("synthetic-{}", cfg.seed), cameras, ego: 0, frames }, ground_truth })
+    Ok(SyntheticTake {
+        take: Take { name: format!("synthetic-{}", cfg.seed), cameras, ego: 0, frames },
+        ground_truth,
+        epipolar_outliers: epipolar,
+    })
+}
+
+fn random_offset(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> Vector2<f64> {
+    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    Vector2::new(a.cos(), a.sin()) * rng.random_range(lo..hi)
+}
+
+/// Makes one near-epipolar outlier in a two-view subset (see [`SceneConfig::epipolar_outlier_prob`]);
+/// `per_camera[c]` are the hand's keypoints in camera `c` (0 = ego). Returns (camera, joint) when made.
+fn near_epipolar_outlier(
+    rng: &mut ChaCha8Rng,
+    cameras: &[TakeCamera],
+    ego_pose: &Pose,
+    gt: &[Vector3<f64>; NUM_JOINTS],
+    per_camera: &mut [CameraHandKeypoints],
+) -> Option<(usize, usize)> {
+    let n = cameras.len().min(per_camera.len());
+    if n < 2 {
+        return None;
+    }
+    let a = rng.random_range(1..n);
+    for b in (1..n).filter(|&b| b != a) {
+        if rng.random_bool(0.5) {
+            let shift = random_offset(rng, 120.0, 300.0);
+            for k in per_camera[b].iter_mut().flatten() {
+                k.pixel += shift;
+            }
+        } else {
+            for _ in 0..3 {
+                let j = rng.random_range(0..NUM_JOINTS);
+                if let Some(k) = per_camera[b][j].as_mut() {
+                    k.pixel += random_offset(rng, 60.0, 300.0);
+                }
+            }
+        }
+    }
+    let world_from_a = cameras[a].world_from_camera?;
+    let a_from_world = world_from_a.inverse();
+    let ego_from_world = ego_pose.inverse();
+    let start = rng.random_range(0..NUM_JOINTS);
+    for j in (0..NUM_JOINTS).map(|k| (start + k) % NUM_JOINTS) {
+        let (Some(ego_kp), Some(_)) = (per_camera[0][j], per_camera[a][j]) else { continue };
+        let Some(ray) = cameras[0].camera.normalized(&ego_kp.pixel) else { continue };
+        let depth = (ego_from_world * Point3::from(gt[j])).z;
+        let truth_px = cameras[a].camera.project(&(a_from_world * Point3::from(gt[j])).coords)?;
+        for _ in 0..10 {
+            let s = rng.random_range(0.5f64.ln()..20f64.ln()).exp();
+            let p_ego = Point3::new(ray.x, ray.y, 1.0) * (depth * s);
+            let p_a = a_from_world * (ego_pose * p_ego);
+            let Some(px) = cameras[a].camera.project_in_image(&p_a.coords) else { continue };
+            if p_a.z <= 0.0 || (px - truth_px).norm() < 60.0 {
+                continue;
+            }
+            let off = random_offset(rng, 0.0, 6.0);
+            if let Some(k) = per_camera[a][j].as_mut() {
+                k.pixel = px + off;
+            }
+            return Some((a, j));
+        }
+    }
+    None
 }
 
 #[cfg(test)]

@@ -120,7 +120,8 @@ fn early_rejection_matches_the_plain_rule() {
                     untriangulable_joint_fails,
                     search,
                     refine: false,
-                    ..SelectionConfig::default()
+                    // The reference implements the paper's rule; the plausibility checks are off.
+                    ..SelectionConfig::paper()
                 };
                 for f in &take.frames {
                     let cams = take.frame_cameras(f);

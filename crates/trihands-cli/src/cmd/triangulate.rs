@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use trihands_triangulation::batch::{RunOptions, Shard, TakeStatus, run_takes_with};
 use trihands_triangulation::io::{expand_inputs, write_trihands_take};
 use trihands_triangulation::pipeline::TakeConfig;
-use trihands_triangulation::select::InlierCounting;
+use trihands_triangulation::select::{InlierCounting, SelectionConfig};
 use trihands_triangulation::synthetic::{SceneConfig, generate};
 
 use super::limits::{f64_in, usize_in};
@@ -25,6 +25,16 @@ enum Counting {
     PerCamera,
     /// ≥ 95 % of all observations of the subset are under the threshold.
     Pooled,
+}
+
+/// Which selection rule (see trihands-triangulation's `plausibility` module).
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum Preset {
+    /// The paper's rule plus the per-joint plausibility checks (cheirality, depth range, left-out cameras,
+    /// bone lengths, velocity): the default.
+    Robust,
+    /// The paper's rule exactly, every plausibility check off (to reproduce and compare with the paper).
+    Paper,
 }
 
 /// Arguments of `trihands triangulate`.
@@ -50,6 +60,11 @@ pub struct TriangulateArgs {
     /// A JSON file with the full pipeline configuration (`TakeConfig`); the flags below override it.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Selection preset: `robust` (default: the paper's rule plus the plausibility checks) or `paper` (the
+    /// paper's rule exactly). It sets the plausibility checks of the configuration (after `--config`, before
+    /// the flags below).
+    #[arg(long, value_enum)]
+    preset: Option<Preset>,
     /// Huber scale δ in pixels (finite, > 0, up to 10 000).
     #[arg(long, value_parser = f64_in(0.0, true, 10_000.0))]
     delta_px: Option<f64>,
@@ -90,6 +105,12 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
         .with_context(|| format!("parsing {}", p.display()))?,
         None => TakeConfig::default(),
     };
+    if let Some(p) = args.preset {
+        cfg.selection.plausibility = match p {
+            Preset::Robust => SelectionConfig::robust().plausibility,
+            Preset::Paper => SelectionConfig::paper().plausibility,
+        };
+    }
     if let Some(d) = args.delta_px {
         cfg.selection.huber.delta_px = d;
     }
