@@ -640,3 +640,123 @@ impl HumanEpisodesFile {
         Ok((file.fps, out))
     }
 }
+
+/// The dataset guard of the human build (issue 15): a human frame whose tool position lies farther from the
+/// head (the ego camera, so `|camera_from_tool.translation|`) than an arm can reach comes from a bad
+/// triangulation or hand fit, and a handful of them would set the normalisation range. The guard reports
+/// them and, with `refuse`, keeps them out of the training set.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ReachGuard {
+    /// Largest plausible distance (metres) of the tool from the ego camera (default 1.2: an adult's arm,
+    /// shoulder to fingertips ≈ 0.8 m, plus the head–shoulder offset ≈ 0.3 m, with margin).
+    pub max_reach_m: f64,
+    /// Refuse the implausible frames (default false: report only). A refused frame is cut out of its
+    /// episode, and each run of plausible frames between refused ones becomes an episode of its own, so no
+    /// chunk spans a refused frame.
+    pub refuse: bool,
+}
+
+impl Default for ReachGuard {
+    fn default() -> Self {
+        Self { max_reach_m: 1.2, refuse: false }
+    }
+}
+
+/// What the [`ReachGuard`] found.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ReachReport {
+    /// The guard's limit (metres).
+    pub max_reach_m: f64,
+    /// Frames checked.
+    pub frames: usize,
+    /// Frames farther than the limit (or non-finite).
+    pub implausible_frames: usize,
+    /// Episodes with at least one implausible frame.
+    pub episodes_affected: usize,
+    /// Farthest finite tool distance seen (metres).
+    pub max_distance_m: f64,
+    /// Whether the implausible frames were refused.
+    pub refused: bool,
+    /// Up to 20 (episode, frame, distance in metres) examples.
+    pub examples: Vec<(usize, usize, f64)>,
+}
+
+fn reach_ok(p: &Pose, max: f64) -> bool {
+    let d = p.translation.vector.norm();
+    d.is_finite() && d <= max
+}
+
+/// Reports the human frames outside the guard's reach.
+pub fn reach_report(episodes: &[HumanEpisode], guard: &ReachGuard) -> ReachReport {
+    let mut r = ReachReport { max_reach_m: guard.max_reach_m, refused: guard.refuse, ..ReachReport::default() };
+    for (e, ep) in episodes.iter().enumerate() {
+        let mut affected = false;
+        for (t, p) in ep.camera_from_tool.iter().enumerate() {
+            r.frames += 1;
+            let d = p.translation.vector.norm();
+            if d.is_finite() {
+                r.max_distance_m = r.max_distance_m.max(d);
+            }
+            if !reach_ok(p, guard.max_reach_m) {
+                r.implausible_frames += 1;
+                affected = true;
+                if r.examples.len() < 20 {
+                    r.examples.push((e, t, d));
+                }
+            }
+        }
+        r.episodes_affected += usize::from(affected);
+    }
+    r
+}
+
+/// The episodes with the implausible frames cut out (each run of plausible frames becomes an episode).
+pub fn refuse_out_of_reach(episodes: &[HumanEpisode], guard: &ReachGuard) -> Vec<HumanEpisode> {
+    let mut out = Vec::new();
+    for ep in episodes {
+        let n = ep.camera_from_tool.len().min(ep.world_from_camera.len());
+        let mut t = 0;
+        while t < n {
+            if !reach_ok(&ep.camera_from_tool[t], guard.max_reach_m) {
+                t += 1;
+                continue;
+            }
+            let start = t;
+            while t < n && reach_ok(&ep.camera_from_tool[t], guard.max_reach_m) {
+                t += 1;
+            }
+            out.push(HumanEpisode {
+                task: ep.task.clone(),
+                camera_from_tool: ep.camera_from_tool[start..t].to_vec(),
+                world_from_camera: ep.world_from_camera[start..t].to_vec(),
+                images: ep.images.as_ref().map(|i| i.get(start..t).map(<[_]>::to_vec).unwrap_or_default()),
+            });
+        }
+    }
+    out
+}
+
+/// [`build_human`] behind the [`ReachGuard`]: the report is recorded in the source (`"reach_guard"`) and
+/// returned; with `guard.refuse` the implausible frames are left out ([`refuse_out_of_reach`]).
+pub fn build_human_guarded(
+    episodes: &[HumanEpisode],
+    fps: u32,
+    cfg: &BuildConfig,
+    source: Value,
+    guard: &ReachGuard,
+) -> Result<(TrainSet, ReachReport)> {
+    let report = reach_report(episodes, guard);
+    let mut source = match source {
+        Value::Object(m) => Value::Object(m),
+        Value::Null => Value::Object(serde_json::Map::new()),
+        other => serde_json::json!({ "source": other }),
+    };
+    source["reach_guard"] = serde_json::to_value(&report).map_err(|e| DatasetError::InvalidInput(e.to_string()))?;
+    let set = if guard.refuse && report.implausible_frames > 0 {
+        build_human(&refuse_out_of_reach(episodes, guard), fps, cfg, source)?
+    } else {
+        build_human(episodes, fps, cfg, source)?
+    };
+    Ok((set, report))
+}

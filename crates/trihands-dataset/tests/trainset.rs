@@ -7,7 +7,8 @@ use trihands_dataset::action::Grasp;
 use trihands_dataset::chunk::{ChunkConfig, ChunkEnd};
 use trihands_dataset::lerobot::LeRobotDataset;
 use trihands_dataset::trainset::{
-    BuildConfig, HumanEpisode, HumanEpisodesFile, RobotImportConfig, TrainSet, build_human, import_robot, keys,
+    BuildConfig, HumanEpisode, HumanEpisodesFile, ReachGuard, RobotImportConfig, TrainSet, build_human,
+    build_human_guarded, import_robot, keys, refuse_out_of_reach,
 };
 use trihands_dataset::{DatasetError, OutlierMode};
 use trihands_geometry::Pose;
@@ -204,4 +205,31 @@ fn drop_mode_drops_every_chunk_that_reaches_an_outlier() {
         assert_eq!(f.dropped.contains(&i), outside, "sample {i}");
     }
     assert_eq!(f.kept.len() + f.dropped.len(), 101);
+}
+
+#[test]
+fn reach_guard_reports_and_by_flag_refuses_far_tools() {
+    let mut eps = vec![episode(50, 0.0), episode(37, 1.0)];
+    // Frame 20 of episode 0: a bad joint put the tool 10 m from the head.
+    eps[0].camera_from_tool[20] = Pose::translation(0.0, 0.0, 10.0);
+    let cfg = BuildConfig::default();
+    let report_only = ReachGuard::default();
+    let (kept, report) = build_human_guarded(&eps, 30, &cfg, serde_json::Value::Null, &report_only).unwrap();
+    assert_eq!((report.frames, report.implausible_frames, report.episodes_affected), (87, 1, 1));
+    assert_eq!(report.examples, vec![(0, 20, 10.0)]);
+    assert!(!report.refused);
+    assert_eq!(kept.len(), 87);
+    assert_eq!(kept.meta.source["reach_guard"]["implausible_frames"], 1);
+    // Refused: the frame is cut out; episode 0 becomes two episodes (20 + 29 frames).
+    let refuse = ReachGuard { refuse: true, ..ReachGuard::default() };
+    let (set, report) = build_human_guarded(&eps, 30, &cfg, serde_json::Value::Null, &refuse).unwrap();
+    assert!(report.refused);
+    assert_eq!(set.len(), 86);
+    assert_eq!(set.dataset.episodes.len(), 3);
+    // The 10 m pose no longer sets the normalisation range.
+    let far = kept.normalizer().unwrap();
+    let near = set.normalizer().unwrap();
+    assert!(format!("{far:?}") != format!("{near:?}"));
+    let pieces = refuse_out_of_reach(&eps, &refuse);
+    assert_eq!(pieces.iter().map(|e| e.camera_from_tool.len()).collect::<Vec<_>>(), vec![20, 29, 37]);
 }

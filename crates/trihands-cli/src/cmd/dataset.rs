@@ -11,8 +11,8 @@ use trihands_dataset::chunk::{ChunkConfig, ChunkEnd};
 use trihands_dataset::lerobot::LeRobotDataset;
 use trihands_dataset::stats::{Normalizer, OutlierMode, Scaling, Shard, StatsFile, StatsShard, merge_shards};
 use trihands_dataset::trainset::{
-    BuildConfig, HumanEpisodesFile, RobotImportConfig, TrainSet, build_human, chunk_stats_accumulator,
-    embodiment_label, import_robot, shard_stats,
+    BuildConfig, HumanEpisodesFile, ReachGuard, RobotImportConfig, TrainSet, build_human_guarded,
+    chunk_stats_accumulator, embodiment_label, import_robot, shard_stats,
 };
 
 /// Arguments of `trihands dataset`.
@@ -122,6 +122,13 @@ enum DatasetCommand {
         /// Output dataset directory (must not exist).
         #[arg(long)]
         out: PathBuf,
+        /// Reach guard: frames whose tool lies farther than this from the head (ego camera), in metres, are
+        /// reported as implausible (0.1 to 10).
+        #[arg(long, default_value_t = 1.2, value_parser = super::limits::f64_in(0.1, false, 10.0))]
+        max_reach_m: f64,
+        /// Refuse the implausible frames: cut them out (each run of plausible frames becomes an episode).
+        #[arg(long)]
+        refuse_out_of_reach: bool,
         #[command(flatten)]
         opts: BuildOpts,
     },
@@ -252,13 +259,26 @@ fn write_stats(file: &StatsFile, out: Option<&std::path::Path>) -> anyhow::Resul
 /// Runs `trihands dataset`.
 pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
     match &args.command {
-        DatasetCommand::BuildHuman { input, out, opts } => {
+        DatasetCommand::BuildHuman { input, out, max_reach_m, refuse_out_of_reach, opts } => {
             let pb = progress(3, "build-human");
             let (fps, episodes) = HumanEpisodesFile::load(input)?;
             pb.inc(1);
             let cfg = opts.config(fps);
-            let set = build_human(&episodes, fps, &cfg, serde_json::json!({ "input": input.display().to_string() }))?;
+            let guard = ReachGuard { max_reach_m: *max_reach_m, refuse: *refuse_out_of_reach };
+            let source = serde_json::json!({ "input": input.display().to_string() });
+            let (set, report) = build_human_guarded(&episodes, fps, &cfg, source, &guard)?;
             pb.inc(1);
+            if report.implausible_frames > 0 {
+                eprintln!(
+                    "reach guard: {} of {} frames ({} episodes) have the tool more than {} m from the head (farthest {:.2} m){}",
+                    report.implausible_frames,
+                    report.frames,
+                    report.episodes_affected,
+                    report.max_reach_m,
+                    report.max_distance_m,
+                    if report.refused { "; refused" } else { "; kept (--refuse-out-of-reach leaves them out)" }
+                );
+            }
             set.write(out).with_context(|| format!("writing {}", out.display()))?;
             pb.finish_and_clear();
             println!("{}: {} episodes, {} samples", out.display(), set.dataset.episodes.len(), set.len());
@@ -363,6 +383,7 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
 mod tests {
     use clap::Parser;
     use trihands_dataset::HumanEpisode;
+    use trihands_dataset::trainset::build_human;
     use trihands_geometry::Pose;
 
     use super::*;
