@@ -11,12 +11,29 @@ fn tiny() -> LeRobotDataset {
 }
 
 /// Writes a (corrupted) dataset without validation and returns (tempdir, root, data file).
+/// A written dataset without its checksum manifest (as a foreign LeRobot dataset comes), so that the
+/// corruptions below reach the parsers instead of the checksum check (tested on its own below).
 fn written(ds: &LeRobotDataset) -> (tempfile::TempDir, PathBuf, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     write_v30(ds, &root, &[]).unwrap();
+    std::fs::remove_file(root.join(trihands_dataset::integrity::CHECKSUMS_FILE)).unwrap();
     let data = root.join("data/chunk-000/file-000.parquet");
     (dir, root, data)
+}
+
+#[test]
+fn a_changed_file_of_a_checksummed_dataset_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    write_v30(&tiny(), &root, &[]).unwrap();
+    let info = root.join("meta/info.json");
+    let text = std::fs::read_to_string(&info).unwrap().replace("\"total_frames\": 120", "\"total_frames\": 121");
+    std::fs::write(&info, text).unwrap();
+    match LeRobotDataset::open(&root) {
+        Err(DatasetError::Checksum { path, .. }) => assert_eq!(path, info),
+        other => panic!("{other:?}"),
+    }
 }
 
 fn state_values(ds: &mut LeRobotDataset) -> &mut Vec<f32> {

@@ -797,7 +797,8 @@ mod tests {
         let parent = root.path().to_path_buf();
         let err = t
             .save_checkpoint_with(&ck, &|| {
-                for p in hidden(&parent) {
+                // The new checkpoint's temporary folder (not the writer's lock file beside it).
+                for p in hidden(&parent).into_iter().filter(|p| p.is_dir()) {
                     fs::remove_dir_all(p).expect("rm tmp");
                 }
             })

@@ -636,11 +636,9 @@ mod tests {
         let mut c = ExperimentConfig::default();
         c.rig.ego_size = 48;
         assert!(c.validate().unwrap_err().to_string().contains("ego_size"));
-        let mut c = ExperimentConfig::default();
-        c.arms = vec!["shared".into()];
+        let c = ExperimentConfig { arms: vec!["shared".into()], ..Default::default() };
         assert!(c.validate().is_err());
-        let mut c = ExperimentConfig::default();
-        c.lr = f64::NAN;
+        let c = ExperimentConfig { lr: f64::NAN, ..Default::default() };
         assert!(c.validate().is_err());
         assert!(serde_json::from_str::<ExperimentConfig>(r#"{"trian_steps": 5}"#).is_err());
     }

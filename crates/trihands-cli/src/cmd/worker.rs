@@ -65,8 +65,8 @@ pub fn worker_executable() -> Option<PathBuf> {
 }
 
 /// Trains `jobs` in worker processes, at most one per core, on the data under `data` (as the demo's
-/// stages wrote it); job `i` writes its checkpoint to `checkpoints[i]`; `scratch` holds the workers'
-/// specifications and results while they run and is removed afterwards.
+/// stages wrote it); job `i` writes its checkpoint to `checkpoints[i]`; a hidden temporary folder inside
+/// `scratch` holds the workers' specifications and results while they run and is removed afterwards.
 pub fn train_in_processes(
     exe: &Path,
     data: &Path,
@@ -79,10 +79,10 @@ pub fn train_in_processes(
     if checkpoints.len() != jobs.len() {
         bail!("{} checkpoint folders for {} runs", checkpoints.len(), jobs.len());
     }
-    if scratch.exists() {
-        std::fs::remove_dir_all(scratch).with_context(|| format!("clearing {}", scratch.display()))?;
-    }
+    // A fresh hidden folder of our own (removed when dropped, on every exit path).
     std::fs::create_dir_all(scratch)?;
+    let scratch_dir = tempfile::Builder::new().prefix(".train-workers-").tempdir_in(scratch)?;
+    let scratch = scratch_dir.path();
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len()).max(1);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let results: std::sync::Mutex<Vec<Option<Result<TrainedArm>>>> =
@@ -103,7 +103,7 @@ pub fn train_in_processes(
             });
         }
     });
-    let _ = std::fs::remove_dir_all(scratch);
+    drop(scratch_dir);
     let results = results.into_inner().map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
     results.into_iter().map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a training run did not start")))).collect()
 }
@@ -183,7 +183,7 @@ pub fn run(args: &WorkerArgs) -> Result<()> {
     let job = ArmJob { name: spec.name.clone(), cotrain: spec.cotrain, seed: spec.seed };
     let bar = ProgressBar::hidden();
     let report = |done: usize| {
-        if done % PROGRESS_EVERY == 0 || done == spec.scale.train_steps {
+        if done.is_multiple_of(PROGRESS_EVERY) || done == spec.scale.train_steps {
             println!("progress {done}");
         }
     };

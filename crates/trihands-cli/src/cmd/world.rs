@@ -852,7 +852,7 @@ pub fn train_stage_into(data: &Path, out: &Path, w: &mut World) -> Result<String
     let (trained, saved) = match crate::cmd::worker::worker_executable().filter(|_| jobs.len() > 1) {
         Some(exe) => {
             let (_multi, bars) = job_bars(&w.scale, &jobs);
-            let scratch = out.join("policies/.workers");
+            let scratch = out.join("policies");
             (crate::cmd::worker::train_in_processes(&exe, data, &scratch, w, &jobs, &dirs, &bars)?, true)
         }
         None => (train_jobs(&config, &w.scale, &jobs, &robot, &human, &val_batches)?, false),
@@ -1263,7 +1263,11 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
         let kind: String = tail.split_whitespace().take(2).collect::<Vec<_>>().join(" ");
         *kinds.entry(kind).or_default() += 1;
     }
-    let kinds = kinds.iter().map(|(k, n)| format!("{n}× \"{k} …\"")).collect::<Vec<_>>().join(", ");
+    let kinds = if kinds.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", kinds.iter().map(|(k, n)| format!("{n}× \"{k} …\"")).collect::<Vec<_>>().join(", "))
+    };
     Ok((
         format!(
             "{} closed-loop episodes per policy (per task: {} unseen test environments, {} new layouts of the \
@@ -1271,7 +1275,7 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
              30-step chunk executed open loop through the executor on the simulated CAN arm; an episode ends at \
              success, after {} steps, or after more than {MAX_REFUSALS} refused chunks — a refused chunk sends \
              nothing, the arm holds one step and the policy is asked again). The safety envelope refused \
-             {refusals} chunks in all; {safety} failed episodes end with a refusal ({kinds}). \
+             {refusals} chunks in all; {safety} failed episodes end with a refusal{kinds}. \
              Rollouts: `eval/rollouts.jsonl` (recompute the table with `trihands eval report eval/rollouts.jsonl`); \
              bars: `eval/success.png`; one successful and one failed episode per policy and task: \
              `eval/<arm>_<task>_{{success,failure}}.png` (first, middle and last policy call: the ego frame, the \
@@ -1337,12 +1341,14 @@ pub fn grasp_summary(records: &[RolloutRecord]) -> String {
             .collect();
         misses.sort_by(f64::total_cmp);
         let never = failed.len() - misses.len();
-        let median = misses.get(misses.len() / 2).map_or("—".to_string(), |m| format!("{m:.0} mm"));
-        lines.push(format!(
-            "{arm} {task} {env}: {} failed, {never} never closed the gripper, the others first closed a median \
-             {median} from the grasp point",
-            failed.len()
-        ));
+        lines.push(match misses.get(misses.len() / 2) {
+            None => format!("{arm} {task} {env}: {} failed, none closed the gripper", failed.len()),
+            Some(m) => format!(
+                "{arm} {task} {env}: {} failed, {never} never closed the gripper, the others first closed a \
+                 median {m:.0} mm from the grasp point",
+                failed.len()
+            ),
+        });
     }
     if lines.is_empty() { "no failed episodes".into() } else { lines.join("; ") }
 }

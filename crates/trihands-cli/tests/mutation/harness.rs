@@ -525,8 +525,11 @@ pub struct Reader {
     /// Default number of trials.
     pub trials: usize,
     /// Reads the (possibly mutated) path; `Err` is a typed error, `Ok` an acceptance.
-    pub read: Box<dyn Fn(&Path) -> Result<(), String>>,
+    pub read: ReadFn,
 }
+
+/// A reader under test: `Err` is a typed error (as text), `Ok` an acceptance.
+pub type ReadFn = Box<dyn Fn(&Path) -> Result<(), String>>;
 
 /// A starting point for mutations.
 pub struct Seed {

@@ -89,7 +89,7 @@ fn resign_checkpoint(dir: &Path) {
 fn npy_seed(dir: &Path) -> PathBuf {
     let header = "{'descr': '<f8', 'fortran_order': False, 'shape': (3, 4), }";
     let mut h = header.to_string();
-    while (10 + h.len() + 1) % 64 != 0 {
+    while !(10 + h.len() + 1).is_multiple_of(64) {
         h.push(' ');
     }
     h.push('\n');
@@ -106,7 +106,7 @@ fn npy_seed(dir: &Path) -> PathBuf {
 
 fn keypoint_seeds(dir: &Path) -> Vec<PathBuf> {
     let frame = |f: usize| -> Vec<Option<[f64; 3]>> {
-        (0..21).map(|k| (k != 5).then(|| [0.01 * k as f64, 0.02 + 0.001 * f as f64, 0.4])).collect()
+        (0..21).map(|k| (k != 5).then_some([0.01 * k as f64, 0.02 + 0.001 * f as f64, 0.4])).collect()
     };
     let json = serde_json::json!({"order": "ego_exo4d", "frames": (0..4).map(frame).collect::<Vec<_>>()});
     let jp = dir.join("keypoints.json");
@@ -166,13 +166,14 @@ fn rollouts_seed(dir: &Path) -> PathBuf {
     let rec = |e: u64| RolloutRecord {
         policy: "cotrained".into(),
         task: "pick".into(),
-        environment: if e % 2 == 0 { "train".into() } else { "test".into() },
+        environment: if e.is_multiple_of(2) { "train".into() } else { "test".into() },
         episode: e,
         seed: 100 + e,
-        success: e % 3 == 0,
+        success: e.is_multiple_of(3),
         steps: 40 + e,
-        reason: (e % 3 != 0).then(|| "timeout".into()),
+        reason: (!e.is_multiple_of(3)).then(|| "timeout".into()),
         train_seed: Some(e % 2),
+        grasp_offset_m: (!e.is_multiple_of(3)).then_some([0.01 * e as f64, -0.02, 0.0]),
     };
     let p = dir.join("rollouts.jsonl");
     write_rollouts(&p, &(0..6).map(rec).collect::<Vec<_>>()).expect("rollouts");
