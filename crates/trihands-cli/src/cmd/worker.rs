@@ -83,29 +83,14 @@ pub fn train_in_processes(
     std::fs::create_dir_all(scratch)?;
     let scratch_dir = tempfile::Builder::new().prefix(".train-workers-").tempdir_in(scratch)?;
     let scratch = scratch_dir.path();
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len()).max(1);
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: std::sync::Mutex<Vec<Option<Result<TrainedArm>>>> =
-        std::sync::Mutex::new((0..jobs.len()).map(|_| None).collect());
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                    let Some(job) = jobs.get(i) else { break };
-                    let dir = scratch.join(format!("run{i}"));
-                    let out = run_worker(exe, data, &dir, &checkpoints[i], w, job, &bars[i]);
-                    bars[i].finish_and_clear();
-                    if let Ok(mut r) = results.lock() {
-                        r[i] = Some(out);
-                    }
-                }
-            });
-        }
+    let trained = world::one_per_core(jobs.len(), |i| {
+        let dir = scratch.join(format!("run{i}"));
+        let out = run_worker(exe, data, &dir, &checkpoints[i], w, &jobs[i], &bars[i]);
+        bars[i].finish_and_clear();
+        out
     });
     drop(scratch_dir);
-    let results = results.into_inner().map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
-    results.into_iter().map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a training run did not start")))).collect()
+    trained
 }
 
 fn run_worker(

@@ -721,18 +721,28 @@ pub fn train_jobs(
     val_batches: &[trihands_policy::batch::TrainBatch],
 ) -> Result<Vec<TrainedArm>> {
     let (_multi, bars) = job_bars(scale, jobs);
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get()).min(jobs.len()).max(1);
+    one_per_core(jobs.len(), |i| {
+        let out = train_job(config, scale, &jobs[i], robot, human, val_batches, &bars[i], &|_| {});
+        bars[i].finish();
+        out
+    })
+}
+
+/// Runs `run(0..n)` on scoped threads, at most one per core, each taking the next index when done;
+/// the results in index order.
+pub fn one_per_core<T: Send>(n: usize, run: impl Fn(usize) -> Result<T> + Sync) -> Result<Vec<T>> {
+    let workers = std::thread::available_parallelism().map_or(1, |c| c.get()).min(n).max(1);
     let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: std::sync::Mutex<Vec<Option<Result<TrainedArm>>>> =
-        std::sync::Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let results: std::sync::Mutex<Vec<Option<Result<T>>>> = std::sync::Mutex::new((0..n).map(|_| None).collect());
     std::thread::scope(|scope| {
         for _ in 0..workers {
             scope.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                    let Some(job) = jobs.get(i) else { break };
-                    let out = train_job(config, scale, job, robot, human, val_batches, &bars[i], &|_| {});
-                    bars[i].finish();
+                    if i >= n {
+                        break;
+                    }
+                    let out = run(i);
                     if let Ok(mut r) = results.lock() {
                         r[i] = Some(out);
                     }
@@ -740,8 +750,8 @@ pub fn train_jobs(
             });
         }
     });
-    let results = results.into_inner().map_err(|_| anyhow::anyhow!("a training thread panicked"))?;
-    results.into_iter().map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a training job did not run")))).collect()
+    let results = results.into_inner().map_err(|_| anyhow::anyhow!("a worker thread panicked"))?;
+    results.into_iter().map(|r| r.unwrap_or_else(|| Err(anyhow::anyhow!("a job did not run")))).collect()
 }
 
 /// Noise and flow times of the validation loss (fixed, so that checkpoints compare on equal terms).
