@@ -63,6 +63,9 @@ fn ci(root: &Path) -> Result<()> {
     deps::check(root)?;
     run_step(root, "cargo", &["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
     run_step(root, "cargo", &["test", "--workspace"])?;
+    // The mutation suite again with its output shown, so the log carries its trial count per reader
+    // (same features as above: nothing is rebuilt; about 10 s).
+    run_step(root, "cargo", &["test", "--workspace", "--test", "mutation", "--", "--nocapture"])?;
     if deps::package_has_feature(root, "trihands-robot", "socketcan")? {
         run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "socketcan"])?;
     }
