@@ -57,6 +57,7 @@ pub mod config;
 pub mod data;
 pub mod device;
 pub mod egobridge;
+pub mod ema;
 pub mod error;
 pub mod flow;
 mod fused;

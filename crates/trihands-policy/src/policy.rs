@@ -10,7 +10,7 @@ use crate::config::{Embodiment, PolicyConfig};
 use crate::error::{PolicyError, Result};
 use crate::flow;
 use crate::model::PolicyModel;
-use crate::train::{CONFIG_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json, verify_checkpoint};
+use crate::train::{CONFIG_FILE, EMA_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json, verify_checkpoint};
 
 /// A chunk of predicted actions, row-major `[batch, horizon, dim]`, denormalised.
 #[derive(Clone, Debug, PartialEq)]
@@ -56,10 +56,11 @@ impl Policy {
         Ok(Self::new(PolicyModel::new_seeded(config, seed, device)?, PolicyStats::identity(config), device))
     }
 
-    /// The trainer's current weights, moved off autodiff.
+    /// The trainer's evaluation weights ([`Trainer::eval_model`]: the moving average when it keeps one), moved
+    /// off autodiff.
     pub fn from_trainer(t: &Trainer) -> Self {
         let device = t.device().clone().inner();
-        Self::new(t.model.valid(), t.stats.clone(), &device)
+        Self::new(t.eval_model(), t.stats.clone(), &device)
     }
 
     /// A snapshot of a model being trained (on `training_device`, an autodiff device), e.g. the weights of
@@ -70,12 +71,15 @@ impl Policy {
 
     /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`] or [`Policy::save`], after checking
     /// the SHA-256 of the files it reads against the checkpoint's manifest (a mismatch is
-    /// [`PolicyError::Checksum`] naming the file).
+    /// [`PolicyError::Checksum`] naming the file). A trainer checkpoint that keeps a moving average of the
+    /// weights runs the average ([`EMA_FILE`]), as validation and checkpoint selection did.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
-        verify_checkpoint(dir, &[CONFIG_FILE, STATS_FILE, WEIGHTS_FILE])?;
+        let manifest = verify_checkpoint(dir, &[CONFIG_FILE, STATS_FILE])?;
+        let weights = if manifest.files.contains_key(EMA_FILE) { EMA_FILE } else { WEIGHTS_FILE };
+        verify_checkpoint(dir, &[weights])?;
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
         let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
-        let wpath = dir.join(WEIGHTS_FILE);
+        let wpath = dir.join(weights);
         let model = PolicyModel::new(&config, device)?
             .try_load_file(&wpath)
             .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;

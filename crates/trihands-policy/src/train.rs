@@ -69,6 +69,10 @@ pub struct TrainConfig {
     pub cotrain: bool,
     /// Weight of the human loss.
     pub human_weight: f64,
+    /// Decay of the exponential moving average of the weights that validation, checkpoint selection and
+    /// inference use ([`crate::ema`]); 0 (the default) keeps no average and evaluates the trained weights.
+    #[serde(default)]
+    pub ema_decay: f64,
 }
 
 impl Default for TrainConfig {
@@ -87,6 +91,7 @@ impl Default for TrainConfig {
             seed: 0,
             cotrain: true,
             human_weight: 1.0,
+            ema_decay: 0.0,
         }
     }
 }
@@ -104,6 +109,9 @@ impl TrainConfig {
             if !v.is_finite() || v < 0.0 {
                 return bad(format!("{name} must be finite and ≥ 0, got {v}"));
             }
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            return bad(format!("ema_decay must be in [0, 1), got {}", self.ema_decay));
         }
         if !self.clip_norm.is_finite() || !self.min_lr_ratio.is_finite() {
             return bad(format!("clip_norm {} and min_lr_ratio {} must be finite", self.clip_norm, self.min_lr_ratio));
@@ -163,6 +171,8 @@ pub struct Trainer {
     pub stats: PolicyStats,
     /// Per-step log.
     pub history: Vec<StepLog>,
+    /// The moving average of the weights (off autodiff), when `train.ema_decay > 0`.
+    ema: Option<PolicyModel>,
     device: Device,
 }
 
@@ -292,7 +302,14 @@ impl Trainer {
         train.validate()?;
         let device = device.clone().autodiff();
         let model = PolicyModel::new_seeded(&config, train.seed, &device)?;
-        Ok(Self { model, optim: optimizer(&train), step: 0, config, train, stats, history: Vec::new(), device })
+        let ema = (train.ema_decay > 0.0).then(|| model.valid());
+        Ok(Self { model, optim: optimizer(&train), step: 0, config, train, stats, history: Vec::new(), ema, device })
+    }
+
+    /// The weights that are evaluated (validation, checkpoint selection, inference), off autodiff: the
+    /// moving average when `train.ema_decay > 0`, otherwise the trained weights.
+    pub fn eval_model(&self) -> PolicyModel {
+        self.ema.clone().unwrap_or_else(|| self.model.valid())
     }
 
     /// The training device (autodiff).
@@ -354,6 +371,10 @@ impl Trainer {
         let model = self.model.clone();
         let model = self.optim.step(self.train.lr_vision * f, model, g_vis);
         self.model = self.optim.step(self.train.lr_rest * f, model, g_rest);
+        if let Some(ema) = self.ema.take() {
+            self.ema =
+                Some(crate::ema::update(ema, &self.model.valid(), crate::ema::warmed_decay(self.train.ema_decay, s)));
+        }
         let log = StepLog {
             step: s,
             robot: scalar(&loss_r)?,
@@ -368,9 +389,10 @@ impl Trainer {
         Ok(log)
     }
 
-    /// Mean flow loss over fixed validation batches (noise and times from `seed`, no gradients).
+    /// Mean flow loss of [`Trainer::eval_model`] over fixed validation batches (noise and times from `seed`,
+    /// no gradients).
     pub fn validate(&self, batches: &[TrainBatch], seed: u64) -> Result<f64> {
-        validation_loss(&self.model.valid(), batches, &self.stats, seed, &self.device.clone().inner())
+        validation_loss(&self.eval_model(), batches, &self.stats, seed, &self.device.clone().inner())
     }
 
     /// Writes config, weights, optimizer state, statistics, history and the checksum manifest to `dir`
@@ -385,7 +407,11 @@ impl Trainer {
     /// [`Trainer::save_checkpoint`] with a hook run after the new checkpoint is complete and before it is
     /// swapped in (tests use it to make the swap fail).
     fn save_checkpoint_with(&self, dir: &Path, before_swap: &dyn Fn()) -> Result<()> {
-        write_checkpoint(dir, self.step, &CHECKPOINT_FILES, before_swap, |tmp| {
+        let mut files = CHECKPOINT_FILES.to_vec();
+        if self.ema.is_some() {
+            files.push(EMA_FILE);
+        }
+        write_checkpoint(dir, self.step, &files, before_swap, |tmp| {
             write_json(&tmp.join(CONFIG_FILE), &self.config)?;
             write_json(&tmp.join(STATS_FILE), &self.stats)?;
             let state = TrainState { train: self.train.clone(), step: self.step, history: self.history.clone() };
@@ -395,6 +421,12 @@ impl Trainer {
                 .clone()
                 .save_file(&wpath)
                 .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
+            if let Some(ema) = &self.ema {
+                let epath = tmp.join(EMA_FILE);
+                ema.clone()
+                    .save_file(&epath)
+                    .map_err(|e| PolicyError::Weights { path: epath.clone(), message: format!("{e:?}") })?;
+            }
             let opath = tmp.join(OPTIM_FILE);
             self.optim.save(&opath).map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })
         })
@@ -403,7 +435,7 @@ impl Trainer {
     /// Restores a trainer from [`Trainer::save_checkpoint`]'s folder, after verifying the checksums of
     /// every file of its manifest.
     pub fn resume(dir: &Path, device: &Device) -> Result<Self> {
-        verify_checkpoint(dir, &CHECKPOINT_FILES)?;
+        let manifest = verify_checkpoint(dir, &CHECKPOINT_FILES)?;
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
         let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
         let state: TrainState = read_json(&dir.join(STATE_FILE))?;
@@ -417,6 +449,22 @@ impl Trainer {
         t.optim = optimizer(&t.train)
             .load(&opath)
             .map_err(|e| PolicyError::Weights { path: opath.clone(), message: format!("{e:?}") })?;
+        if let Some(ema) = t.ema.take() {
+            if !manifest.files.contains_key(EMA_FILE) {
+                return Err(PolicyError::NotACheckpoint {
+                    path: dir.to_path_buf(),
+                    reason: format!(
+                        "its training settings keep a weight average (ema_decay > 0) but it has no {EMA_FILE}"
+                    ),
+                });
+            }
+            verify_checkpoint(dir, &[EMA_FILE])?;
+            let epath = dir.join(EMA_FILE);
+            t.ema = Some(
+                ema.try_load_file(&epath)
+                    .map_err(|e| PolicyError::Weights { path: epath.clone(), message: format!("{e:?}") })?,
+            );
+        }
         t.step = state.step;
         t.history = state.history;
         Ok(t)
@@ -484,6 +532,9 @@ pub const STATE_FILE: &str = "train_state.json";
 pub const WEIGHTS_FILE: &str = "model.bpk";
 /// Optimizer state (burnpack) of a checkpoint.
 pub const OPTIM_FILE: &str = "optim.bpk";
+/// Moving average of the weights (burnpack) of a trainer checkpoint with `ema_decay > 0`; when a checkpoint
+/// has it, [`Policy::load`](crate::Policy::load) runs these weights.
+pub const EMA_FILE: &str = "ema.bpk";
 
 /// Writes a checkpoint folder at `dir`: `fill` writes `files` into a hidden sibling folder, their SHA-256
 /// go into the manifest, `before_swap` runs, and the folder is renamed into place. `dir` may be absent, an
@@ -630,7 +681,8 @@ pub fn inspect_checkpoint_target(dir: &Path) -> Result<CheckpointTarget> {
             format!("it exists and is not a trihands checkpoint (no {MANIFEST_FILE}); nothing was changed"),
         ));
     }
-    let ours = |n: &str| n == MANIFEST_FILE || CHECKPOINT_FILES.contains(&n) || AUXILIARY_FILES.contains(&n);
+    let ours =
+        |n: &str| n == MANIFEST_FILE || n == EMA_FILE || CHECKPOINT_FILES.contains(&n) || AUXILIARY_FILES.contains(&n);
     if let Some((foreign, _)) = names.iter().find(|(n, f)| !*f || !ours(n)) {
         return Err(refused(
             dir,

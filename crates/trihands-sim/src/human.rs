@@ -208,6 +208,37 @@ pub fn record_human_demo(
     trajectory: &ToolTrajectory,
     config: &HumanRigConfig,
 ) -> Result<HumanDemo> {
+    record_human_demo_masked(model, scenes, trajectory, config, None)
+}
+
+/// The ego camera model the ego images are rendered with: the synthetic Aria-like fisheye rescaled by
+/// [`HumanRigConfig::ego_render_scale`] (the model of [`HumanDemo::ego_images`]).
+pub fn ego_render_camera(config: &HumanRigConfig) -> Result<AnyCamera> {
+    config.validate()?;
+    let ego_cam = ego_camera()?;
+    let AnyCamera::Fisheye624(fisheye) = &ego_cam else {
+        return Err(SimError::InvalidConfig("the synthetic ego camera is not a Fisheye624".into()));
+    };
+    let size = fisheye.image_size();
+    let render_size = ImageSize::new(
+        scaled_side(size.width, config.ego_render_scale),
+        scaled_side(size.height, config.ego_render_scale),
+    );
+    Ok(rescale_fisheye624(fisheye, render_size, config.ego_render_scale, [0.0, 0.0])?.into())
+}
+
+/// [`record_human_demo`], rendering only the ego pixels where `ego_mask` (row-major over
+/// [`ego_render_camera`]'s image) is true and leaving the others black: a caller that only reads part of
+/// each fisheye image (an undistortion into a narrower pinhole reads a small central window) gets the
+/// same pixels there for a fraction of the ray tracing. `None` renders every pixel. Errors as
+/// [`record_human_demo`], and [`SimError::InvalidConfig`] for a mask of the wrong length.
+pub fn record_human_demo_masked(
+    model: &ManoModel,
+    scenes: &[Scene],
+    trajectory: &ToolTrajectory,
+    config: &HumanRigConfig,
+    ego_mask: Option<&[bool]>,
+) -> Result<HumanDemo> {
     config.validate()?;
     validate_inputs(model, scenes, trajectory)?;
     let n = trajectory.len();
@@ -236,6 +267,17 @@ pub fn record_human_demo(
     );
     let ego_render_camera: AnyCamera =
         rescale_fisheye624(fisheye, render_size, config.ego_render_scale, [0.0, 0.0])?.into();
+    if let Some(mask) = ego_mask {
+        let pixels = render_size.width as usize * render_size.height as usize;
+        if mask.len() != pixels {
+            return Err(SimError::InvalidConfig(format!(
+                "an ego render mask of {} entries for a {}×{} image",
+                mask.len(),
+                render_size.width,
+                render_size.height
+            )));
+        }
+    }
     let exo_cam = exo_camera()?;
     let centre = Vector3::from(WORKSPACE_CENTRE);
     let mut cameras =
@@ -300,7 +342,10 @@ pub fn record_human_demo(
         .map(|f| {
             let mut scene = scenes[f].clone();
             scene.bodies.extend(hand_bodies(&keypoints_world[f]));
-            render::render(&scene, &ego_render_camera, &world_from_head[f])
+            match ego_mask {
+                Some(mask) => render::render_masked(&scene, &ego_render_camera, &world_from_head[f], mask),
+                None => render::render(&scene, &ego_render_camera, &world_from_head[f]),
+            }
         })
         .collect();
 
@@ -733,6 +778,38 @@ mod tests {
         for row in result.rows.iter().filter(|r| r.hand == Hand::Left) {
             assert!(!row.has_output());
         }
+    }
+
+    #[test]
+    fn a_masked_ego_render_has_the_full_render_s_pixels_inside_the_mask_and_black_outside() {
+        let config = HumanRigConfig { ego_render_scale: 1.0 / 16.0, ..HumanRigConfig::clean(2) };
+        let camera = ego_render_camera(&config).unwrap();
+        let size = camera.image_size();
+        let (w, h) = (size.width as usize, size.height as usize);
+        // A central window, as an undistortion into a narrow pinhole reads.
+        let mask: Vec<bool> =
+            (0..w * h).map(|i| (i % w).abs_diff(w / 2) < w / 5 && (i / w).abs_diff(h / 2) < h / 4).collect();
+        let full = record(3, &config);
+        let masked =
+            record_human_demo_masked(&model(), &vec![scene(); 3], &trajectory(3), &config, Some(&mask)).unwrap();
+        assert_eq!(full.ego_render_camera.image_size(), size);
+        let mut lit = 0;
+        for (a, b) in full.ego_images.iter().zip(&masked.ego_images) {
+            for (i, (pa, pb)) in a.pixels().zip(b.pixels()).enumerate() {
+                if mask[i] {
+                    assert_eq!(pa, pb, "pixel {i}");
+                    lit += usize::from(pa.0 != [0, 0, 0]);
+                } else {
+                    assert_eq!(pb.0, [0, 0, 0], "pixel {i} outside the mask");
+                }
+            }
+        }
+        assert!(lit > 0, "the window shows the scene");
+        // Everything else is the same recording.
+        assert_eq!(full.keypoints_world, masked.keypoints_world);
+        assert!(
+            record_human_demo_masked(&model(), &vec![scene(); 3], &trajectory(3), &config, Some(&mask[1..])).is_err()
+        );
     }
 
     #[test]

@@ -94,15 +94,28 @@ pub fn first_hit(scene: &Scene, origin: &Point3<f64>, dir: &Vector3<f64>) -> Opt
 /// Renders `scene` as seen by `camera` placed at `world_from_camera` (camera coordinates → world).
 /// Pixels the camera cannot unproject are black.
 pub fn render(scene: &Scene, camera: &dyn CameraModel, world_from_camera: &Pose) -> RgbImage {
+    render_where(scene, camera, world_from_camera, None)
+}
+
+/// [`render`] of only the pixels where `mask` (row-major, one entry per pixel) is true; the others stay
+/// black. A mask of the wrong length renders nothing.
+pub fn render_masked(scene: &Scene, camera: &dyn CameraModel, world_from_camera: &Pose, mask: &[bool]) -> RgbImage {
+    render_where(scene, camera, world_from_camera, Some(mask))
+}
+
+fn render_where(scene: &Scene, camera: &dyn CameraModel, world_from_camera: &Pose, mask: Option<&[bool]>) -> RgbImage {
     let size = camera.image_size();
     let mut image = RgbImage::new(size.width, size.height);
     let width = size.width as usize;
-    if width == 0 || size.height == 0 {
+    if width == 0 || size.height == 0 || mask.is_some_and(|m| m.len() != width * size.height as usize) {
         return image;
     }
     let light = scene.light();
     image.par_chunks_mut(3 * width).enumerate().for_each(|(y, row)| {
         for (x, pixel) in row.chunks_exact_mut(3).enumerate() {
+            if mask.is_some_and(|m| !m[y * width + x]) {
+                continue;
+            }
             let centre = Vector2::new(x as f64, y as f64);
             if let Some((origin, dir)) = camera_ray(camera, world_from_camera, &centre) {
                 pixel.copy_from_slice(&shade(scene, &light, &origin, &dir));

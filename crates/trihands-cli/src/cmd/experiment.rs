@@ -113,6 +113,9 @@ pub struct ExperimentConfig {
     pub batch: usize,
     /// Peak learning rate.
     pub lr: f64,
+    /// Decay of the weights' moving average used for validation, checkpoint selection and evaluation
+    /// (0: evaluate the trained weights).
+    pub ema_decay: f64,
     /// Robot demonstrations per task (when recording; ignored with `--data`).
     pub robot_demos: usize,
     /// Human demonstrations per task (when recording; ignored with `--data`).
@@ -132,6 +135,7 @@ impl Default for ExperimentConfig {
             train_steps: scale.train_steps,
             batch: scale.batch,
             lr: scale.lr,
+            ema_decay: scale.ema_decay,
             robot_demos: scale.robot_demos,
             human_demos: scale.human_demos,
             arms: ARMS.iter().map(|(n, _)| n.to_string()).collect(),
@@ -173,6 +177,9 @@ impl ExperimentConfig {
         }
         if !(self.lr.is_finite() && self.lr > 0.0 && self.lr < 1.0) {
             bail!("lr {} must be in (0, 1)", self.lr);
+        }
+        if !(0.0..1.0).contains(&self.ema_decay) {
+            bail!("ema_decay {} must be in [0, 1)", self.ema_decay);
         }
         if !(1..=10_000).contains(&self.robot_demos) || !(1..=10_000).contains(&self.human_demos) {
             bail!("robot_demos and human_demos must be in 1–10,000");
@@ -263,6 +270,7 @@ fn cotrain(args: &CotrainArgs) -> Result<()> {
         train_steps: settings.train_steps,
         batch: settings.batch,
         lr: settings.lr,
+        ema_decay: settings.ema_decay,
         robot_demos: settings.robot_demos,
         human_demos: settings.human_demos,
         ..Scale::new(false)

@@ -16,8 +16,8 @@ use trihands_dataset::lerobot::ImageCell;
 use trihands_dataset::trainset::{BuildConfig, RobotImportConfig, build_human, import_robot};
 use trihands_dataset::{ActionSpace, HumanEpisode, Normalizer, RotationRepr, TrainSet};
 use trihands_geometry::extent::{self, Axis};
-use trihands_geometry::undistort::{Interpolation, PreparedRemap, RemapTable};
-use trihands_geometry::{CameraModel, Pose};
+use trihands_geometry::undistort::{Interpolation, RemapTable};
+use trihands_geometry::{CameraModel, ImageSize, Pose};
 use trihands_mano::ik::initial_guess;
 use trihands_mano::{IkOptions, IkSolver, IkTarget, KeypointOrder, ManoModel, tool};
 use trihands_policy::batch::{ImageBatch, Observation};
@@ -27,7 +27,7 @@ use trihands_policy::data::{
 use trihands_policy::train::StepLog;
 use trihands_policy::{Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer};
 use trihands_robot::StreamConfig;
-use trihands_sim::human::{HumanRigConfig, record_human_demo};
+use trihands_sim::human::{HumanRigConfig, record_human_demo_masked};
 use trihands_sim::motion::{MotionStyle, top_down};
 use trihands_sim::robot::{
     Controller, EpisodeConfig, EpisodeOutcome, RigConfig, RobotObservation, RobotRig, ScriptedExpert, keys,
@@ -62,6 +62,9 @@ pub struct Scale {
     pub val_every: usize,
     /// Peak learning rate (both parameter groups).
     pub lr: f64,
+    /// Decay of the weights' moving average that validation, checkpoint selection and evaluation use
+    /// (0: none).
+    pub ema_decay: f64,
 }
 
 impl Scale {
@@ -80,6 +83,7 @@ impl Scale {
                 val_demos: 1,
                 val_every: 60,
                 lr: DEMO_LR,
+                ema_decay: DEMO_EMA_DECAY,
             }
         } else {
             Self {
@@ -94,6 +98,7 @@ impl Scale {
                 val_demos: 2,
                 val_every: 250,
                 lr: DEMO_LR,
+                ema_decay: DEMO_EMA_DECAY,
             }
         }
     }
@@ -372,6 +377,25 @@ pub struct HumanReport {
     pub triangulation: Vec<trihands_triangulation::TakeSummary>,
 }
 
+/// The source pixels a bilinear remap with `table` reads from an image of `source` size, with a one-pixel
+/// margin (the taps of each output pixel are the 2×2 neighbourhood of its source position).
+pub fn remap_footprint(table: &RemapTable, source: ImageSize) -> Vec<bool> {
+    let (w, h) = (source.width as i64, source.height as i64);
+    let mut mask = vec![false; (w * h).max(0) as usize];
+    for (x, y) in table.map_x().iter().zip(table.map_y()) {
+        if !(x.is_finite() && y.is_finite()) {
+            continue;
+        }
+        let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+        for yy in (y0 - 1).max(0)..=(y0 + 2).min(h - 1) {
+            for xx in (x0 - 1).max(0)..=(x0 + 2).min(w - 1) {
+                mask[(yy * w + xx) as usize] = true;
+            }
+        }
+    }
+    mask
+}
+
 /// The human rig of the demo: the defaults with 1 % outliers (the triangulation's ≥ 95 %-of-joints rule
 /// drops most frames whose ego view has two bad joints, and the ego camera is required).
 fn human_rig(seed: u64) -> HumanRigConfig {
@@ -389,7 +413,12 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
     // view at the policy's resolution (extent matching).
     let size = w.rig.ego.image_size();
     let matched = extent::extent_matched_pinhole(&w.rig.ego, size)?;
-    let mut remap: Option<PreparedRemap> = None;
+    // Every demo's fisheye has the same model, so one remap serves all; only the fisheye pixels it reads
+    // are ray-traced (the pinhole's narrow field of view is a small central window of the fisheye).
+    let render_camera = trihands_sim::human::ego_render_camera(&human_rig(0))?;
+    let table = RemapTable::build(&render_camera, &matched, &Rotation3::identity());
+    let remap = table.prepare(render_camera.image_size(), Interpolation::Bilinear);
+    let footprint = remap_footprint(&table, render_camera.image_size());
     let mut report = HumanReport::default();
     let specs: Vec<EnvSpec> = TaskKind::ALL
         .iter()
@@ -413,7 +442,7 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
         );
         let mut world = TaskWorld::new(*spec);
         let (trajectory, scenes) = world.demonstrate(&start, &style, FPS)?;
-        let demo = record_human_demo(&model, &scenes, &trajectory, &human_rig(spec.seed))?;
+        let demo = record_human_demo_masked(&model, &scenes, &trajectory, &human_rig(spec.seed), Some(&footprint))?;
         report.demos += 1;
         report.frames += trajectory.len();
 
@@ -465,13 +494,6 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
         report.tool_error_mm.push(tool_err * 1e3);
 
         // Images: fisheye → extent-matched pinhole.
-        let remap = match &remap {
-            Some(r) => r,
-            None => {
-                let table = RemapTable::build(&demo.ego_render_camera, &matched, &Rotation3::identity());
-                remap.insert(table.prepare(demo.ego_render_camera.image_size(), Interpolation::Bilinear))
-            }
-        };
         // Split into contiguous runs (a dropped frame breaks the run: chunks must not jump).
         let mut run: Vec<usize> = Vec::new();
         let mut runs = Vec::new();
@@ -488,7 +510,11 @@ pub fn human_stage(out: &Path, w: &mut World, model_path: &Path) -> Result<Strin
                 let f = fitted_frames[k];
                 let pinhole = remap.apply(&demo.ego_images[f])?;
                 if example.is_none() {
-                    let mut fisheye = demo.ego_images[f].clone();
+                    // The example shows the whole fisheye, rendered in full for this one frame.
+                    let mut scene = scenes[f].clone();
+                    scene.bodies.extend(trihands_sim::human::hand_bodies(&demo.keypoints_world[f]));
+                    let mut fisheye =
+                        trihands_sim::render::render(&scene, &demo.ego_render_camera, &demo.world_from_head[f]);
                     let px = trihands_sim::human::reproject(
                         &demo.ego_render_camera,
                         &demo.world_from_head[f],
@@ -572,6 +598,7 @@ pub fn demo_train_config(scale: &Scale, cotrain: bool, seed: u64) -> TrainConfig
         lr_vision: lr,
         lr_rest: lr,
         warmup_steps: (scale.train_steps / 20).max(1),
+        ema_decay: scale.ema_decay,
         cotrain,
         seed,
         ..TrainConfig::default()
@@ -580,6 +607,9 @@ pub fn demo_train_config(scale: &Scale, cotrain: bool, seed: u64) -> TrainConfig
 
 /// Peak learning rate of the demo's policies.
 const DEMO_LR: f64 = 1e-3;
+
+/// Decay of the demo's weight average (an averaging horizon of about 1,000 steps).
+const DEMO_EMA_DECAY: f64 = 0.999;
 
 /// A trained policy of one arm and seed.
 pub struct TrainedPolicy {
@@ -635,6 +665,7 @@ pub fn train_arm(
     let mut trainer = Trainer::new(config.clone(), train, PolicyStats::identity(config), &device)?;
     let t = Instant::now();
     let mut validation = Vec::new();
+    // The evaluated weights (the moving average when the run keeps one) of the best validation so far.
     let mut best: Option<(f64, usize, trihands_policy::model::PolicyModel)> = None;
     for s in 0..steps {
         trainer.step(&mut source)?;
@@ -645,7 +676,7 @@ pub fn train_arm(
             let loss = trainer.validate(val_batches, VAL_NOISE_SEED)?;
             validation.push((done, loss));
             if best.as_ref().is_none_or(|(b, _, _)| loss < *b) {
-                best = Some((loss, done, trainer.model.clone()));
+                best = Some((loss, done, trainer.eval_model()));
             }
         }
     }
@@ -653,9 +684,9 @@ pub fn train_arm(
     let seconds = t.elapsed().as_secs_f64();
     let (selected_step, model) = match best {
         Some((_, step, model)) => (step, model),
-        None => (steps, trainer.model.clone()),
+        None => (steps, trainer.eval_model()),
     };
-    let policy = Policy::from_training_model(&model, &trainer.stats, trainer.device());
+    let policy = Policy::new(model, trainer.stats.clone(), &trainer.device().clone().inner());
     Ok(TrainedArm { policy, history: trainer.history.clone(), validation, selected_step, seconds })
 }
 
@@ -1466,6 +1497,30 @@ fn plot_success(table: &SuccessTable, path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The demo ray-traces only the fisheye pixels its undistortion reads: the pinhole images from an image
+    /// that is black outside that footprint are bit-identical to those from the whole image.
+    #[test]
+    fn the_undistortion_reads_only_the_rendered_footprint() {
+        let w = World::new(Scale::new(true)).unwrap();
+        let camera = trihands_sim::human::ego_render_camera(&human_rig(0)).unwrap();
+        let matched = extent::extent_matched_pinhole(&w.rig.ego, w.rig.ego.image_size()).unwrap();
+        let table = RemapTable::build(&camera, &matched, &Rotation3::identity());
+        let size = camera.image_size();
+        let remap = table.prepare(size, Interpolation::Bilinear);
+        let footprint = remap_footprint(&table, size);
+        let share = footprint.iter().filter(|m| **m).count() as f64 / footprint.len() as f64;
+        assert!(share > 0.0 && share < 0.25, "the footprint is {:.0}% of the fisheye", share * 100.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let full = RgbImage::from_fn(size.width, size.height, |_, _| image::Rgb(rng.random::<[u8; 3]>()));
+        let mut masked = full.clone();
+        for (pixel, keep) in masked.pixels_mut().zip(&footprint) {
+            if !keep {
+                pixel.0 = [0, 0, 0];
+            }
+        }
+        assert_eq!(remap.apply(&full).unwrap(), remap.apply(&masked).unwrap());
+    }
 
     /// The demo's stages replace their dataset folders only when trihands wrote them (issue 19): a user's
     /// folder in the way is refused before any work, and left as it was.

@@ -129,6 +129,48 @@ fn resume_reproduces_the_loss_curve_bit_for_bit() {
     assert!(Trainer::resume(&dir.path().join("nope"), &dev()).is_err());
 }
 
+/// With a weight average, evaluation runs the average: it differs from the trained weights, survives a
+/// checkpoint and resume bit-exactly, and is what `Policy::load` runs.
+#[test]
+fn the_weight_average_is_evaluated_checkpointed_and_resumed() {
+    let c = PolicyConfig::tiny();
+    let mut task = SyntheticTask::new(&c).expect("task");
+    let stats = stats_for(&c, &task);
+    let cfg = TrainConfig { ema_decay: 0.9, ..fast_train(6, 4, 9) };
+    let dir = tempfile::tempdir().expect("tmp");
+    let ck = dir.path().join("ckpt");
+    let mut a = Trainer::new(c.clone(), cfg, stats.clone(), &dev()).expect("trainer");
+    let mut plain = Trainer::new(c.clone(), fast_train(6, 4, 9), stats, &dev()).expect("trainer");
+    for _ in 0..3 {
+        a.step(&mut task).expect("step");
+        plain.step(&mut task).expect("step");
+    }
+    // The average does not change the optimisation: the same losses step for step.
+    for (x, y) in a.history.iter().zip(&plain.history) {
+        assert_eq!(x.total.to_bits(), y.total.to_bits());
+    }
+    let obs = task.batch(Embodiment::Robot, 2, &mut step_rng(5, 0)).obs;
+    let act = |p: &Policy| p.act_seeded(&obs, 1).expect("act").actions;
+    let averaged = act(&Policy::from_trainer(&a));
+    let trained = act(&Policy::from_trainer(&plain));
+    assert_ne!(averaged, trained, "the evaluated weights are the average, not the trained weights");
+    let val = vec![task.batch(Embodiment::Robot, 8, &mut step_rng(77, 0))];
+    assert_ne!(a.validate(&val, 1).expect("val").to_bits(), plain.validate(&val, 1).expect("val").to_bits());
+    a.save_checkpoint(&ck).expect("save");
+    assert!(ck.join(trihands_policy::train::EMA_FILE).is_file());
+    assert_eq!(act(&Policy::load(&ck, &dev()).expect("load")), averaged, "a checkpoint runs its average");
+    let mut b = Trainer::resume(&ck, &dev()).expect("resume");
+    for _ in 0..3 {
+        a.step(&mut task).expect("step");
+        b.step(&mut task).expect("step");
+    }
+    assert_eq!(act(&Policy::from_trainer(&a)), act(&Policy::from_trainer(&b)), "resumed average, bit for bit");
+    // A checkpoint that claims an average but lost its file is refused on resume.
+    std::fs::remove_file(ck.join(trihands_policy::train::EMA_FILE)).expect("rm");
+    assert!(Trainer::resume(&ck, &dev()).is_err());
+    assert!(TrainConfig { ema_decay: 1.0, ..TrainConfig::default() }.validate().is_err());
+}
+
 #[test]
 fn every_baseline_trains_a_few_steps() {
     let variants = [
