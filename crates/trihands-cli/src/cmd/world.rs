@@ -89,7 +89,7 @@ impl Scale {
             Self {
                 robot_demos: 64,
                 human_demos: 16,
-                train_steps: 10_000,
+                train_steps: 14_000,
                 batch: 16,
                 eval_test: 20,
                 eval_train: 20,
@@ -135,6 +135,9 @@ pub fn demo_policy_config() -> PolicyConfig {
     // The model sees only the gripper opening (feature 9) of the proprioception: with the pose visible it
     // learned "move to where the cube usually is" instead of looking (ARCHITECTURE, "The diagnosis ladder").
     c.masked_proprio = (0..9).collect();
+    // 25 of each 30-step chunk run open loop before the next policy call (the paper runs 15): chosen on the
+    // checkpoints of an earlier run, where re-planning more often made the flow policy stall (ARCHITECTURE).
+    c.execute = 25;
     c
 }
 
@@ -606,7 +609,7 @@ pub fn demo_train_config(scale: &Scale, cotrain: bool, seed: u64) -> TrainConfig
 }
 
 /// Peak learning rate of the demo's policies.
-const DEMO_LR: f64 = 1e-3;
+const DEMO_LR: f64 = 2e-3;
 
 /// Decay of the demo's weight average (an averaging horizon of about 1,000 steps).
 const DEMO_EMA_DECAY: f64 = 0.999;
@@ -1312,8 +1315,8 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
     Ok((
         format!(
             "{} closed-loop episodes per policy (per task: {} unseen test environments, {} new layouts of the \
-             training palette and {} of the demonstrations' own environments, `seen`; 15 of each \
-             30-step chunk executed open loop through the executor on the simulated CAN arm; an episode ends at \
+             training palette and {} of the demonstrations' own environments, `seen`; {} of each \
+             {}-step chunk executed open loop through the executor on the simulated CAN arm; an episode ends at \
              success, after {} steps, or after more than {MAX_REFUSALS} refused chunks — a refused chunk sends \
              nothing, the arm holds one step and the policy is asked again). The safety envelope refused \
              {refusals} chunks in all; {safety} failed episodes end with a refusal{kinds}. \
@@ -1332,6 +1335,8 @@ pub fn eval_stage(out: &Path, w: &mut World) -> Result<(String, SuccessTable)> {
             w.scale.eval_test,
             w.scale.eval_train,
             seen_specs(&w.demo_episodes, TaskKind::Pick, w.scale.eval_seen).len(),
+            cfg.execute_steps,
+            w.config.horizon,
             w.scale.max_steps,
             w.blend_steps,
             stream.max_step_m * 1e3,
@@ -1394,12 +1399,12 @@ pub fn grasp_summary(records: &[RolloutRecord]) -> String {
     if lines.is_empty() { "no failed episodes".into() } else { lines.join("; ") }
 }
 
-/// How evaluation episodes run: 15 of each chunk open loop, streamed from the last command, ending at
-/// success, the step limit or too many refusals.
+/// How evaluation episodes run: the policy configuration's `execute` steps of each chunk open loop, streamed
+/// from the last command, ending at success, the step limit or too many refusals.
 pub fn eval_episode_config(w: &World) -> EpisodeConfig {
     EpisodeConfig {
         max_steps: w.scale.max_steps,
-        execute_steps: 15,
+        execute_steps: w.config.execute,
         record: false,
         stop_on_success: true,
         max_refusals: MAX_REFUSALS,
@@ -1475,7 +1480,7 @@ pub fn replay_oracle(
     for (meta, ep) in set.dataset.episodes.iter().zip(&w.demo_episodes) {
         let cfg = EpisodeConfig {
             max_steps: meta.length + 60,
-            execute_steps: 15,
+            execute_steps: w.config.execute,
             record: false,
             stop_on_success: true,
             max_refusals: MAX_REFUSALS,
