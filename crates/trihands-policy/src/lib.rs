@@ -36,9 +36,10 @@
 //! robot-only is `cotrain = false`. Adam (β = 0.9, 0.95, ε = 1e-8), LR 3e-5 for the vision tower
 //! and 3e-4 for the rest (two parameter groups, split by module), global-norm clipping to 1.0
 //! (computed over all gradients, like PyTorch's `clip_grad_norm_`; burn's own clipping is per
-//! tensor), linear warmup then cosine decay to 10 %. Checkpoints: one folder with
-//! `config.json`, `stats.json`, `train_state.json`, `model.bpk`, `optim.bpk`, written to a
-//! temporary sibling and renamed; resuming continues bit-exactly on CPU because step `s` draws
+//! tensor), linear warmup then cosine decay to 10 %. An optional exponential moving average of
+//! the weights ([`ema`], `TrainConfig::ema_decay`) is what validation and inference then run.
+//! Checkpoints: one folder with `config.json`, `stats.json`, `train_state.json`, `model.bpk`,
+//! `optim.bpk` (and `ema.bpk` with an average), written to a temporary sibling and renamed; resuming continues bit-exactly on CPU because step `s` draws
 //! all its randomness from stream `s` of the seed.
 //!
 //! ## Data ([`batch`])
