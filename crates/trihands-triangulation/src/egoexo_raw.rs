@@ -10,13 +10,14 @@
 //!  "gopro_calibs": "trajectory/gopro_calibs.csv",
 //!  "trajectory": "trajectory/closed_loop_trajectory.csv",
 //!  "aria_calibration": "trajectory/online_calibration.jsonl",
-//!  "timesync": "timesync.csv", "timesync_start_idx": 1234,
+//!  "timesync": "timesync.csv", "timesync_start_idx": 1234, "timesync_end_idx": 5678,
 //!  "keypoints": "keypoints.jsonl",
 //!  "image_sizes": {"aria01": [1408, 1408], "cam01": [3840, 2160]},
 //!  "ego_orientation": "upright"}
 //! ```
-//! Only `name` and `timesync` are required; the others default to the values shown (`image_sizes` to each
-//! calibration's own size, the Aria RGB camera to 1408²) and `timesync_start_idx` to 0.
+//! `name`, `timesync` and `timesync_start_idx` are required (the last is the take's value in `takes.json`: no
+//! default is safe, a wrong one shifts every ego pose); the others default to the values shown (`image_sizes` to
+//! each calibration's own size, the Aria RGB camera to 1408²), `timesync_end_idx` to the end of the file.
 //!
 //! * **Exo cameras**: the rows of `gopro_calibs.csv` (cameras.md §4.2). By default only rows with
 //!   `quality == 1` are used (`exo_quality: "any"` keeps all); the keypoints of a camera without a usable row are
@@ -29,8 +30,12 @@
 //!   1408² when needed. The frame-aligned Aria videos are **upright** (the raw image turned 90° clockwise), so by
 //!   default (`ego_orientation: "upright"`) the keypoints are taken to be on upright frames and the calibration is
 //!   turned to match (`AriaCameraCalibration::rotated_cw90`); `"raw"` uses it as is.
-//! * **Ego pose per frame**: take frame f is row `timesync_start_idx + f` of the capture's `timesync.csv`; its
-//!   column `<ego>_214-1_capture_timestamp_ns` (or `timesync_column`) is the device time of the RGB frame. The
+//! * **Take timing** (Ego-Exo4D docs, "Takes" → "Take-Timing Information"): `takes.json`'s
+//!   `timesync_start_idx` and `timesync_end_idx` bound the take *exclusively*: its frames are the data rows
+//!   `timesync_start_idx + 1 ..= timesync_end_idx − 1` of the capture's `timesync.csv` (rows counted from 0 after the
+//!   header, as pandas `iloc` does), so take frame f is row `timesync_start_idx + 1 + f` and the take has
+//!   `timesync_end_idx − timesync_start_idx − 1` frames (Ego4d's own feature extraction counts them so).
+//! * **Ego pose per frame**: the take frame's row of `timesync.csv`; its column `<ego>_214-1_capture_timestamp_ns` (or `timesync_column`) is the device time of the RGB frame. The
 //!   `closed_loop_trajectory.csv` sample nearest that time (within `max_pose_gap_us`, default 1,000 µs: the
 //!   trajectory is 1 kHz) gives `world_from_device`, and `world_from_camera = world_from_device ·
 //!   device_from_camera` (cameras.md §4.3). A frame without a time or without a close sample has no ego pose:
@@ -102,9 +107,12 @@ pub struct RawTakeSpec {
     pub aria_calibration: PathBuf,
     /// The capture's `timesync.csv`.
     pub timesync: PathBuf,
-    /// Row of `timesync.csv` that is take frame 0 (`takes.json` → `timesync_start_idx`).
-    #[serde(default)]
+    /// `takes.json` → `timesync_start_idx`: the data row of `timesync.csv` just *before* take frame 0.
     pub timesync_start_idx: usize,
+    /// `takes.json` → `timesync_end_idx`: the data row just *after* the take's last frame (default: none, every row
+    /// to the end of the file is a take frame).
+    #[serde(default)]
+    pub timesync_end_idx: Option<usize>,
     /// Column with the RGB frame's device time in ns (default `<ego>_214-1_capture_timestamp_ns`).
     #[serde(default)]
     pub timesync_column: Option<String>,
@@ -213,8 +221,32 @@ fn ego_calibration(
     })
 }
 
-/// Reads the RGB device times (ns) of the take's frames from `timesync.csv`: entry f is row `start + f`.
-fn read_timesync(path: &Path, column: &str, start: usize) -> Result<Vec<Option<i64>>> {
+/// The data rows of `timesync.csv` that are the take's frames (see the module docs: both bounds exclusive).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct TakeRows {
+    /// Row of take frame 0.
+    first: usize,
+    /// Row just past the last frame, if bounded.
+    end: Option<usize>,
+}
+
+impl TakeRows {
+    fn new(path: &Path, start_idx: usize, end_idx: Option<usize>) -> Result<Self> {
+        if let Some(end) = end_idx
+            && end <= start_idx
+        {
+            return Err(TriangulationError::parse(
+                path,
+                "timesync_end_idx",
+                format!("{end} is not after timesync_start_idx {start_idx}"),
+            ));
+        }
+        Ok(Self { first: start_idx + 1, end: end_idx })
+    }
+}
+
+/// Reads the RGB device times (ns) of the take's frames from `timesync.csv`: entry f is data row `rows.first + f`.
+fn read_timesync(path: &Path, column: &str, rows: TakeRows) -> Result<Vec<Option<i64>>> {
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
         .from_path(path)
@@ -225,9 +257,12 @@ fn read_timesync(path: &Path, column: &str, start: usize) -> Result<Vec<Option<i
     })?;
     let mut out = Vec::new();
     for (i, record) in reader.records().enumerate() {
+        if rows.end.is_some_and(|end| i >= end) {
+            break;
+        }
         let line = i + 2;
         let record = record.map_err(|e| TriangulationError::parse(path, format!("line {line}"), e))?;
-        if i < start {
+        if i < rows.first {
             continue;
         }
         let cell = record.get(col).unwrap_or("").trim();
@@ -241,6 +276,17 @@ fn read_timesync(path: &Path, column: &str, start: usize) -> Result<Vec<Option<i
             v.is_finite().then_some(v.round() as i64)
         };
         out.push(value);
+    }
+    // A bounded take whose rows are not all in the file: the file is not the capture's.
+    if let Some(end) = rows.end
+        && out.len() != end - rows.first
+    {
+        return Err(TriangulationError::FrameCountMismatch {
+            path: path.to_owned(),
+            what: format!("data rows {}..{end} (the take's frames)", rows.first),
+            expected: end - rows.first,
+            found: out.len(),
+        });
     }
     Ok(out)
 }
@@ -300,7 +346,8 @@ pub fn read_raw_take(dir: &Path) -> Result<Take> {
     }
     let trajectory = ClosedLoopTrajectory::read(&at(&spec.trajectory))?;
     let column = spec.timesync_column.clone().unwrap_or_else(|| format!("{}_214-1_capture_timestamp_ns", spec.ego));
-    let times_ns = read_timesync(&at(&spec.timesync), &column, spec.timesync_start_idx)?;
+    let rows = TakeRows::new(&spec_path, spec.timesync_start_idx, spec.timesync_end_idx)?;
+    let times_ns = read_timesync(&at(&spec.timesync), &column, rows)?;
 
     let ego_size = match spec.image_sizes.get(&spec.ego) {
         Some(&[w, h]) => ImageSize::new(w, h),
@@ -330,11 +377,7 @@ pub fn read_raw_take(dir: &Path) -> Result<Take> {
     {
         return Err(TriangulationError::FrameCountMismatch {
             path: at(&spec.timesync),
-            what: format!(
-                "rows from {} vs the last keypoint frame {last} of {}",
-                spec.timesync_start_idx,
-                kp_path.display()
-            ),
+            what: format!("take rows from {} vs the last keypoint frame {last} of {}", rows.first, kp_path.display()),
             expected: last as usize + 1,
             found: times_ns.len(),
         });

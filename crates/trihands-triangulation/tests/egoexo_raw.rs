@@ -18,7 +18,9 @@ use trihands_triangulation::select::{DropReason, HandOutcome};
 
 const CALIB: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/geometry/calib");
 const FRAMES: u64 = 12;
+/// `takes.json`'s bounds: the take's frames are the timesync.csv data rows `START_IDX + 1 ..= END_IDX − 1`.
 const START_IDX: usize = 3;
+const END_IDX: usize = START_IDX + FRAMES as usize + 1;
 /// The take frame whose RGB time is missing from timesync.csv.
 const NO_TIME_FRAME: u64 = 7;
 /// cam03's pose holds for frames 0..=4 only.
@@ -36,9 +38,10 @@ fn look_at(eye: Vector3<f64>, target: Vector3<f64>) -> Pose {
     Isometry3::face_towards(&Point3::from(eye), &Point3::from(target), &-Vector3::z())
 }
 
-fn frame_time_ns(f: u64) -> i64 {
+fn frame_time_ns(f: i64) -> i64 {
     // 33 ms apart, so every frame time is on the 1 kHz trajectory grid (the reader takes the nearest sample).
-    4_813_520_000 + (f as i64) * 33_000_000
+    // Negative frames and frames past the take are the capture's rows outside it.
+    4_813_520_000 + f * 33_000_000
 }
 
 fn head_pose(t_us: i64) -> Pose {
@@ -119,8 +122,8 @@ fn write_trajectory(dir: &Path, device_from_camera: &Pose) {
     let mut s = header("closed_loop_trajectory.csv") + "\n";
     let columns = s.trim_end().split(',').count();
     assert_eq!(columns, 20, "the fixture's trajectory layout");
-    // 1 kHz over the take, from 2 ms before the first frame.
-    let (t0, t1) = (frame_time_ns(0) / 1000 - 2_000, frame_time_ns(FRAMES) / 1000);
+    // 1 kHz over the capture's rows around the take too, so a reader one row off finds (wrong) poses.
+    let (t0, t1) = (frame_time_ns(-(START_IDX as i64) - 1) / 1000 - 2_000, frame_time_ns(FRAMES as i64 + 3) / 1000);
     for t in (t0..t1).step_by(1000) {
         let p = device_pose(t, device_from_camera);
         let (v, q) = (p.translation.vector, p.rotation.quaternion());
@@ -130,11 +133,13 @@ fn write_trajectory(dir: &Path, device_from_camera: &Pose) {
     fs::write(dir.join("trajectory/closed_loop_trajectory.csv"), s).unwrap();
 }
 
+/// The capture's timesync.csv: data row r is take frame r − START_IDX − 1 (the Ego-Exo4D docs' take timing), with
+/// rows of the capture before and after the take.
 fn write_timesync(dir: &Path) {
     let mut s = String::from("aria01_214-1_capture_timestamp_ns,cam01_pts,cam01_frame_number\n");
-    for row in 0..START_IDX + FRAMES as usize + 2 {
-        let f = row as i64 - START_IDX as i64;
-        let t = if f == NO_TIME_FRAME as i64 { String::new() } else { frame_time_ns(f.max(0) as u64).to_string() };
+    for row in 0..END_IDX + 3 {
+        let f = row as i64 - START_IDX as i64 - 1;
+        let t = if f == NO_TIME_FRAME as i64 { String::new() } else { frame_time_ns(f).to_string() };
         writeln!(s, "{t},{},{row}", row * 512).unwrap();
     }
     fs::write(dir.join("timesync.csv"), s).unwrap();
@@ -154,7 +159,7 @@ fn write_keypoints(dir: &Path, exo: &[Exo], raw_rgb: &AnyCamera, device_from_cam
     let mut s = String::new();
     for f in 0..FRAMES {
         let pts = joints(f);
-        let world_from_ego = device_pose(frame_time_ns(f) / 1000, device_from_camera) * device_from_camera;
+        let world_from_ego = device_pose(frame_time_ns(f as i64) / 1000, device_from_camera) * device_from_camera;
         let ego: Vec<_> = pts
             .iter()
             .map(|x| raw_rgb.project(&(world_from_ego.inverse() * Point3::from(*x)).coords).map(upright))
@@ -180,7 +185,7 @@ fn write_keypoints(dir: &Path, exo: &[Exo], raw_rgb: &AnyCamera, device_from_cam
 fn spec(extra: &str) -> String {
     format!(
         r#"{{"name": "synthetic_raw", "timesync": "timesync.csv", "timesync_start_idx": {START_IDX},
-            "image_sizes": {{"cam01": [1920, 1080]}}{extra}}}"#
+            "timesync_end_idx": {END_IDX}, "image_sizes": {{"cam01": [1920, 1080]}}{extra}}}"#
     )
 }
 
@@ -234,6 +239,34 @@ fn raw_take_triangulates_back_to_the_ground_truth() {
 }
 
 #[test]
+fn take_frames_are_the_timesync_rows_strictly_between_the_bounds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = raw_take(tmp.path());
+    let take = read_raw_take(&dir).unwrap();
+    assert_eq!(take.frames.len(), END_IDX - START_IDX - 1);
+    // Frame f's ego pose is the head pose at row START_IDX + 1 + f's time. One row off is 33 ms of head motion
+    // (1.7 mm here), far above the tolerance.
+    for f in [0, 1, CAM03_LAST, FRAMES - 1] {
+        let got = take.frames[f as usize].world_from_camera[0].unwrap_or_else(|| panic!("frame {f} has no ego pose"));
+        let truth = head_pose(frame_time_ns(f as i64) / 1000);
+        let err = (got.translation.vector - truth.translation.vector).norm();
+        assert!(err < 1e-9, "frame {f}: ego centre {err:e} m off");
+    }
+    assert!(take.frames[NO_TIME_FRAME as usize].world_from_camera[0].is_none());
+
+    // The row at timesync_end_idx belongs to the next take: a keypoint on it is past the take.
+    let mut kp = fs::read_to_string(dir.join("keypoints.jsonl")).unwrap();
+    kp.push_str(&keypoint_line(FRAMES, "cam02", &[None; 21]));
+    kp.push('\n');
+    fs::write(dir.join("keypoints.jsonl"), &kp).unwrap();
+    assert!(matches!(read_raw_take(&dir).unwrap_err(), TriangulationError::FrameCountMismatch { .. }));
+    // Without the end bound every later row is the take's.
+    fs::write(dir.join("egoexo_take.json"), spec("").replace(&format!(r#""timesync_end_idx": {END_IDX}, "#), ""))
+        .unwrap();
+    assert_eq!(read_raw_take(&dir).unwrap().frames.len(), FRAMES as usize + 1);
+}
+
+#[test]
 fn raw_orientation_and_factory_calibration_are_read() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = raw_take(tmp.path());
@@ -259,6 +292,20 @@ fn bad_raw_takes_are_typed_errors_naming_the_file() {
     // No timesync path in the spec.
     fs::write(dir.join("egoexo_take.json"), r#"{"name": "x"}"#).unwrap();
     assert!(matches!(named(read_raw_take(&dir).unwrap_err(), "egoexo_take.json"), TriangulationError::Parse { .. }));
+    // No timesync_start_idx: there is no safe default.
+    fs::write(dir.join("egoexo_take.json"), r#"{"name": "x", "timesync": "timesync.csv"}"#).unwrap();
+    assert!(matches!(named(read_raw_take(&dir).unwrap_err(), "egoexo_take.json"), TriangulationError::Parse { .. }));
+    // An end bound not after the start, and one past the file's rows.
+    let with_end = |end: usize| {
+        spec("").replace(&format!(r#""timesync_end_idx": {END_IDX}"#), &format!(r#""timesync_end_idx": {end}"#))
+    };
+    fs::write(dir.join("egoexo_take.json"), with_end(START_IDX)).unwrap();
+    assert!(matches!(named(read_raw_take(&dir).unwrap_err(), "egoexo_take.json"), TriangulationError::Parse { .. }));
+    fs::write(dir.join("egoexo_take.json"), with_end(END_IDX + 10)).unwrap();
+    assert!(matches!(
+        named(read_raw_take(&dir).unwrap_err(), "timesync.csv"),
+        TriangulationError::FrameCountMismatch { .. }
+    ));
     // A timesync column that does not exist.
     fs::write(dir.join("egoexo_take.json"), spec(r#", "timesync_column": "aria02_214-1_capture_timestamp_ns""#))
         .unwrap();
