@@ -41,7 +41,7 @@ fn reads_the_real_layout() {
     assert_eq!(c.camera.principal_point(), (1920.0, 1080.0));
     assert_eq!(c.camera.distortion(), [0.036902, 0.057131, -0.057154, 0.018458]);
     assert_eq!(c.camera.image_size(), ImageSize::new(3840, 2160));
-    assert_eq!((c.start_frame, c.end_frame, c.quality), (None, None, 1));
+    assert_eq!((c.start_frame, c.end_frame, c.quality), (None, None, Some(1)));
     assert!(c.is_good() && c.covers_frame(0) && c.covers_frame(1_000_000));
     assert_eq!(c.world_from_camera.translation.vector, Vector3::new(1.691723, 0.545741, -0.116511));
     // qx,qy,qz,qw order in the file.
@@ -50,9 +50,10 @@ fn reads_the_real_layout() {
 
     assert_eq!((cams[1].start_frame, cams[1].end_frame), (Some(0), Some(17999)));
     assert!(cams[1].covers_frame(17999) && !cams[1].covers_frame(18000));
-    assert_eq!(cams[2].quality, 0);
-    assert!(!cams[2].is_good());
-    assert_eq!(cams[3].quality, -1);
+    assert_eq!(cams[2].quality, Some(0));
+    assert!(!cams[2].is_good() && cams[2].is_marked_not_good());
+    assert_eq!(cams[3].quality, Some(-1), "an explicit unknown is kept as written");
+    assert!(!cams[3].is_good() && cams[3].is_marked_not_good());
     assert_eq!(cams[3].camera.image_size(), ImageSize::new(2160, 3840), "portrait camera");
 }
 
@@ -86,8 +87,9 @@ fn columns_are_matched_by_name() {
     let original = read("gopro_calibs.csv");
     assert_eq!(reordered.len(), 2);
     for (r, o) in reordered.iter().zip(&original) {
-        // No quality column: unknown.
-        assert_eq!(r.quality, -1);
+        // No quality column: not rated (not an explicit −1).
+        assert_eq!(r.quality, None);
+        assert!(!r.is_good() && !r.is_marked_not_good());
         assert_eq!(&GoProCalibration { quality: o.quality, ..r.clone() }, o);
     }
 }
@@ -97,7 +99,8 @@ fn projectaria_tools_test_layout_without_quality() {
     let cams = read("gopro_calibs_mps_test.csv");
     assert_eq!(cams.len(), 1);
     assert_eq!(cams[0].cam_uid, "cam01", "leading space trimmed");
-    assert_eq!(cams[0].quality, -1);
+    assert_eq!(cams[0].quality, None);
+    assert!(!cams[0].is_marked_not_good());
     assert_eq!(cams[0].camera, read("gopro_calibs.csv")[0].camera);
 }
 

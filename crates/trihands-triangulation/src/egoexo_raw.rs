@@ -19,9 +19,11 @@
 //! default is safe, a wrong one shifts every ego pose); the others default to the values shown (`image_sizes` to
 //! each calibration's own size, the Aria RGB camera to 1408²), `timesync_end_idx` to the end of the file.
 //!
-//! * **Exo cameras**: the rows of `gopro_calibs.csv` (cameras.md §4.2). By default only rows with
-//!   `quality == 1` are used (`exo_quality: "any"` keeps all); the keypoints of a camera without a usable row are
-//!   skipped. A row's pose holds for the frames in its
+//! * **Exo cameras**: the rows of `gopro_calibs.csv` (cameras.md §4.2). By default (`exo_quality: "good_only"`)
+//!   a row whose `quality` is written and is not 1 (0 bad, −1 unknown) is left out, as the Ego-Exo4D tutorials
+//!   do; `"any"` keeps all. A file **without** a `quality` column (projectaria-tools' own test file has none)
+//!   rates no camera, so every row is kept — check such a file's cameras yourself. The keypoints of a camera
+//!   without a usable row are skipped. A row's pose holds for the frames in its
 //!   `start_frame_idx..=end_frame_idx` (take frames); outside every row of a camera, that camera has no pose and
 //!   does not take part. The KB4 intrinsics are fitted to the camera's `image_sizes` entry (a uniform scale,
 //!   e.g. 4K → the 448-px downscaled videos).
@@ -80,7 +82,8 @@ pub enum EgoOrientation {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ExoQuality {
-    /// Rows with `quality == 1` (as the Ego-Exo4D tutorials do).
+    /// Rows with `quality == 1` (as the Ego-Exo4D tutorials do), or every row of a file without a `quality`
+    /// column (it rates nothing).
     #[default]
     GoodOnly,
     /// Every row.
@@ -303,7 +306,7 @@ fn exo_cameras(path: &Path, spec: &RawTakeSpec) -> Result<(Vec<ExoCamera>, Vec<S
     let mut by_name: BTreeMap<String, Vec<GoProCalibration>> = BTreeMap::new();
     let mut left_out = Vec::new();
     for row in read_gopro_calibs(path)? {
-        if spec.exo_quality == ExoQuality::Any || row.is_good() {
+        if spec.exo_quality == ExoQuality::Any || !row.is_marked_not_good() {
             by_name.entry(row.cam_uid.clone()).or_default().push(row);
         } else {
             left_out.push(row.cam_uid);

@@ -96,19 +96,26 @@ fn exo_rig() -> Vec<Exo> {
     ]
 }
 
-fn write_gopro(dir: &Path, exo: &[Exo]) {
-    let mut s = header("gopro_calibs.csv") + "\n";
+/// Writes gopro_calibs.csv; `quality: false` leaves the `quality` column out (projectaria-tools' test layout).
+fn write_gopro(dir: &Path, exo: &[Exo], quality: bool) {
+    let full = header("gopro_calibs.csv");
+    let mut s = if quality { full } else { full.strip_suffix(",quality").expect("quality is the last column").into() };
+    s.push('\n');
     for e in exo {
         let t = e.world_from_camera.translation.vector;
         let q = e.world_from_camera.rotation.quaternion();
         let [fx, fy, cx, cy] = KB_PINHOLE;
         let k = KB_DISTORTION;
-        writeln!(
+        write!(
             s,
-            "{},g,{},{},{},{},{},{},{},3840,2160,KANNALABRANDTK3,{fx},{fy},{cx},{cy},{},{},{},{},{},{},{}",
-            e.name, t.x, t.y, t.z, q.i, q.j, q.k, q.w, k[0], k[1], k[2], k[3], e.range.0, e.range.1, e.quality
+            "{},g,{},{},{},{},{},{},{},3840,2160,KANNALABRANDTK3,{fx},{fy},{cx},{cy},{},{},{},{},{},{}",
+            e.name, t.x, t.y, t.z, q.i, q.j, q.k, q.w, k[0], k[1], k[2], k[3], e.range.0, e.range.1
         )
         .unwrap();
+        if quality {
+            write!(s, ",{}", e.quality).unwrap();
+        }
+        s.push('\n');
     }
     fs::write(dir.join("trajectory/gopro_calibs.csv"), s).unwrap();
 }
@@ -199,7 +206,7 @@ fn raw_take(root: &Path) -> PathBuf {
     let rgb = lines[0].camera("camera-rgb").unwrap().clone();
     let raw_rgb = fit_to_image_size(&rgb.camera, ImageSize::new(1408, 1408)).unwrap();
     let exo = exo_rig();
-    write_gopro(&dir, &exo);
+    write_gopro(&dir, &exo, true);
     write_trajectory(&dir, &rgb.device_from_camera);
     write_timesync(&dir);
     write_keypoints(&dir, &exo, &raw_rgb, &rgb.device_from_camera);
@@ -264,6 +271,29 @@ fn take_frames_are_the_timesync_rows_strictly_between_the_bounds() {
     fs::write(dir.join("egoexo_take.json"), spec("").replace(&format!(r#""timesync_end_idx": {END_IDX}, "#), ""))
         .unwrap();
     assert_eq!(read_raw_take(&dir).unwrap().frames.len(), FRAMES as usize + 1);
+}
+
+#[test]
+fn exo_rows_are_dropped_only_when_rated_not_good() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = raw_take(tmp.path());
+    let names =
+        |dir: &Path| -> Vec<String> { read_raw_take(dir).unwrap().cameras.iter().map(|c| c.name.clone()).collect() };
+    // No quality column: nothing is rated, so the default filter keeps every camera, and all of them triangulate.
+    let mut exo = exo_rig();
+    write_gopro(&dir, &exo, false);
+    assert_eq!(names(&dir), ["aria01", "cam01", "cam02", "cam03", "cam04"]);
+    let take = read_raw_take(&dir).unwrap();
+    let result = triangulate_take(&take, &TakeConfig::default()).unwrap();
+    let est = result.rows.iter().find(|r| r.frame == 0 && r.hand.index() == 0).and_then(|r| r.estimate()).unwrap();
+    assert_eq!(est.subset, 0b11111, "cam04 (bit 4) is used");
+    // A written −1 (unknown) is the calibration's verdict: left out, like the 0 of the default rig.
+    exo[3].quality = -1;
+    write_gopro(&dir, &exo, true);
+    assert_eq!(names(&dir), ["aria01", "cam01", "cam02", "cam03"]);
+    // "any" keeps it.
+    fs::write(dir.join("egoexo_take.json"), spec(r#", "exo_quality": "any""#)).unwrap();
+    assert_eq!(names(&dir), ["aria01", "cam01", "cam02", "cam03", "cam04"]);
 }
 
 #[test]

@@ -10,7 +10,8 @@
 //! * `start_frame_idx` / `end_frame_idx` of −1 mean "the whole video" and become `None`; other negative
 //!   values, or an end before the start, are errors.
 //! * `quality` (1 good, 0 bad, −1 unknown) is optional — projectaria_tools' own test file has no such
-//!   column — and defaults to −1.
+//!   column. Without the column it is `None`, which is *not* an explicit −1: a file that never rated its cameras
+//!   says nothing against any of them, while a written 0 or −1 is the calibration's own verdict.
 
 use std::path::Path;
 
@@ -66,8 +67,8 @@ pub struct GoProCalibration {
     pub start_frame: Option<i64>,
     /// Last frame the pose holds for (`None`: to the end).
     pub end_frame: Option<i64>,
-    /// 1 good, 0 bad, −1 unknown (also when the file has no `quality` column).
-    pub quality: i32,
+    /// 1 good, 0 bad, −1 unknown; `None` when the file has no `quality` column.
+    pub quality: Option<i32>,
 }
 
 impl GoProCalibration {
@@ -78,7 +79,13 @@ impl GoProCalibration {
 
     /// Whether the row is marked good (`quality == 1`); the Ego-Exo4D tutorials skip the others.
     pub fn is_good(&self) -> bool {
-        self.quality == 1
+        self.quality == Some(1)
+    }
+
+    /// Whether the file rated this row anything but good (an explicit `quality` other than 1). A file without
+    /// the column rates nothing, so no row of it is marked.
+    pub fn is_marked_not_good(&self) -> bool {
+        self.quality.is_some_and(|q| q != 1)
     }
 
     /// Whether the pose applies to frame `frame` of the video.
@@ -136,9 +143,9 @@ fn parse_row(row: &Row<'_>, has_quality: bool) -> Result<GoProCalibration> {
     }
     let quality = if has_quality {
         let q = row.i64("quality")?;
-        i32::try_from(q).map_err(|_| row.error(format!("quality {q} out of range")))?
+        Some(i32::try_from(q).map_err(|_| row.error(format!("quality {q} out of range")))?)
     } else {
-        -1
+        None
     };
     Ok(GoProCalibration { cam_uid, graph_uid, world_from_camera, camera, start_frame, end_frame, quality })
 }
