@@ -103,6 +103,26 @@ pub enum ManoError {
         /// What is wrong.
         reason: String,
     },
+    /// Reading a triangulated take (its parquet) failed; the error names the file and row.
+    #[error(transparent)]
+    Take(#[from] trihands_triangulation::TriangulationError),
+    /// An output path trihands refuses to replace (a file it did not write, or not a regular file); nothing
+    /// was written.
+    #[error("{path}: refusing to write: {reason}")]
+    UnsafeOutput {
+        /// The output path.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// Encoding the fit as parquet failed.
+    #[error("{path}: parquet: {message}")]
+    Parquet {
+        /// The output file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 /// Shorthand for `Result<T, ManoError>`.

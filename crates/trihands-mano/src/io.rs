@@ -1,7 +1,7 @@
 //! Per-frame 21-keypoint files read by `trihands mano fit`, and atomic JSON output.
 //!
-//! Two simple formats (until the triangulation crate's parquet output is wired in), one hand per file,
-//! metres, camera or world frame (whatever frame the fit should live in):
+//! Two simple formats for one hand per file (a triangulated take's parquet, both hands, is read through
+//! [`crate::take_fit`]), metres, camera or world frame (whatever frame the fit should live in):
 //!
 //! * **JSON**: `{"order": "ego_exo4d" | "mano", "frames": [[[x, y, z] | null, … 21], …]}`. `order` is
 //!   optional (default Ego-Exo4D); `null` marks a missing keypoint.

@@ -31,7 +31,9 @@
 //!   the first two frames of each segment), WA-MPJPE (similarity alignment on the whole segment).
 //! * Noise ([`noise`]): per-keypoint, per-axis Gaussian fitted between two label sources; injection at k·σ from
 //!   a seeded ChaCha8 generator.
-//! * Keypoint files ([`io`]): the JSON / CSV format that `trihands mano fit` reads.
+//! * Keypoint files ([`io`]): the JSON / CSV format that `trihands mano fit` reads for one hand.
+//! * Takes ([`take_fit`]): both hands of a triangulated take's parquet fitted, every input row kept (invalid
+//!   ones marked), written as a fit parquet with parameters, per-frame fit errors and tool poses.
 
 pub mod error;
 pub mod forward;
@@ -43,6 +45,7 @@ pub mod model;
 pub mod noise;
 pub mod npz;
 pub mod pickle;
+pub mod take_fit;
 pub mod tool;
 
 pub use error::{ManoError, Result};

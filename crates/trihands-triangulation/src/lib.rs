@@ -14,6 +14,7 @@
 //! * [`pipeline`] — a whole take (rayon over frames) and its summary.
 //! * [`take`], [`io`], [`batch`] — the take representation, readers (trihands take directory, Ego-Exo4D hand
 //!   annotations), parquet/summary writers, manifests and `--shard i/n` runs (rayon over takes).
+//! * [`take_parquet`] — reading a take's parquet back (the input of `trihands mano fit`).
 //! * [`egoexo_raw`] — a raw Ego-Exo4D take (gopro_calibs.csv, Aria calibration, MPS trajectory, timesync.csv)
 //!   with a 2-D detector's keypoints.
 //! * [`synthetic`] — a seeded synthetic rig (Aria Fisheye624 ego camera on a moving head, 4–5 GoPro-like
@@ -84,6 +85,7 @@ pub mod refine;
 pub mod select;
 pub mod synthetic;
 pub mod take;
+pub mod take_parquet;
 pub mod temporal;
 
 pub use error::{Result, TriangulationError};

@@ -1,20 +1,26 @@
-//! `trihands mano fit <keypoints.json|csv> --model <MANO_RIGHT.npz|pkl> --out <fit.json>`: fits MANO to
-//! per-frame 21-keypoint targets (batched LM IK, parallel over frames or warm-started frame to frame) and
-//! writes the parameters, per-frame convergence reports and the camera-frame TCP poses of the human tool
-//! frame. `trihands mano info --model <file>` checks that a model file loads.
+//! `trihands mano fit <input> --model <MANO_RIGHT.npz|pkl> --out <fit>`: fits MANO to per-frame 21-keypoint
+//! targets (batched LM IK, parallel over frames or warm-started frame to frame) and writes the parameters,
+//! per-frame fit errors and the TCP poses of the human tool frame. `trihands mano info --model <file>` checks
+//! that a model file loads.
 //!
-//! Input format: see `trihands_mano::io` (JSON `{"order": "ego_exo4d", "frames": [[[x,y,z]|null ×21], …]}` or a
-//! 64-column CSV `frame, x0, y0, z0, …` in Ego-Exo4D order, metres).
+//! Inputs:
+//! * a take's `<take>.parquet` from `trihands triangulate`: both hands (`--left-model` for the left one), every
+//!   row kept; output a fit parquet (`trihands_mano::take_fit`), tool poses in the ego camera frame by default;
+//! * one hand's keypoints: see `trihands_mano::io` (JSON `{"order": "ego_exo4d", "frames": [[[x,y,z]|null ×21],
+//!   …]}` or a 64-column CSV `frame, x0, y0, z0, …` in Ego-Exo4D order, metres); output JSON.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use trihands_mano::ik::initial_guess;
 use trihands_mano::io::{read_keypoints, write_json_atomic};
+use trihands_mano::take_fit::{KeypointFrame, TakeFitOptions, fit_take, write_fit_parquet};
 use trihands_mano::tool::{mano_to_tcp_for, tcp_pose};
 use trihands_mano::{BatchSummary, FrameFit, IkOptions, IkSolver, LoadOptions, ManoModel, PoseSpace, Side};
+use trihands_triangulation::joints::Hand;
+use trihands_triangulation::take_parquet::read_take_parquet;
 
 /// Arguments of `trihands mano`.
 #[derive(clap::Args, Debug)]
@@ -29,18 +35,52 @@ enum HandSide {
     Left,
 }
 
+/// Which hands of a take are fitted.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Hands {
+    Both,
+    Right,
+    Left,
+}
+
+/// Which triangulated joints of a take are fitted.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum FitFrame {
+    /// `joints_ego`: tool poses are camera_from_tool (the ego camera).
+    Ego,
+    /// `joints_world`: tool poses are world_from_tool.
+    World,
+}
+
 #[derive(clap::Subcommand, Debug)]
 enum ManoCommand {
-    /// Fit MANO to per-frame 21-keypoint targets.
+    /// Fit MANO to per-frame 21-keypoint targets: a triangulated take (.parquet, both hands) or one hand's
+    /// keypoints (.json or .csv).
+    #[command(
+        after_help = "A take parquet (from `trihands triangulate`) gives a fit parquet with one row per input row: rows the triangulation dropped, rows of a hand without a model (see --hands) and rows with fewer than --min-joints joints are kept with valid = false and a status saying why. An existing --out file is replaced only when it is a MANO fit trihands wrote; the write is atomic."
+    )]
     Fit {
-        /// Keypoints (.json or .csv, metres; see `trihands_mano::io`).
+        /// Input: `<take>.parquet` from `trihands triangulate`, or keypoints (.json or .csv, metres; see
+        /// `trihands_mano::io`).
         keypoints: PathBuf,
-        /// MANO model file (.npz, or a chumpy-free .pkl).
+        /// MANO model file (.npz, or a chumpy-free .pkl). For a take: the right hand's model.
         #[arg(long)]
         model: PathBuf,
-        /// Output JSON.
+        /// Output: a .parquet for a take, JSON for a keypoint file.
         #[arg(long)]
         out: PathBuf,
+        /// Take only: the left hand's MANO model (e.g. MANO_LEFT.npz), loaded as a left model.
+        #[arg(long, value_name = "FILE")]
+        left_model: Option<PathBuf>,
+        /// Take only: which hands are fitted; the other hand's rows stay in the output, marked not fitted.
+        #[arg(long, value_enum, default_value_t = Hands::Both)]
+        hands: Hands,
+        /// Take only: fit the ego-camera joints (tool poses camera_from_tool) or the world joints.
+        #[arg(long, value_enum, default_value_t = FitFrame::Ego)]
+        frame: FitFrame,
+        /// Take only: fewest joints present for a hand-frame to be fitted (3 to 21).
+        #[arg(long, default_value_t = 6, value_parser = super::limits::usize_in(3, 21))]
+        min_joints: usize,
         /// Hand side (default: from the model file name).
         #[arg(long, value_enum)]
         side: Option<HandSide>,
@@ -102,7 +142,43 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        ManoCommand::Fit { keypoints, model, out, side, pca, fit_shape, mean_hand, warm_start, max_iterations } => {
+        ManoCommand::Fit {
+            keypoints,
+            model,
+            out,
+            left_model,
+            hands,
+            frame,
+            min_joints,
+            side,
+            pca,
+            fit_shape,
+            mean_hand,
+            warm_start,
+            max_iterations,
+        } => {
+            let opts = IkOptions {
+                pose_space: pca.map_or(PoseSpace::AxisAngle, PoseSpace::Pca),
+                flat_hand_mean: !mean_hand,
+                fit_shape: *fit_shape,
+                max_iterations: *max_iterations,
+                ..IkOptions::default()
+            };
+            if keypoints.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet")) {
+                anyhow::ensure!(side.is_none(), "--side is for keypoint files; a take's --model is the right hand's");
+                let take = TakeInput { path: keypoints, right_model: model, left_model: left_model.as_deref() };
+                let frame = match frame {
+                    FitFrame::Ego => KeypointFrame::EgoCamera,
+                    FitFrame::World => KeypointFrame::World,
+                };
+                let fit_opts = TakeFitOptions { ik: opts, frame, min_joints: *min_joints, warm_start: *warm_start };
+                return fit_take_file(&take, *hands, &fit_opts, out);
+            }
+            anyhow::ensure!(
+                left_model.is_none() && *hands == Hands::Both,
+                "--left-model and --hands are for a take parquet; {} is a keypoint file of one hand",
+                keypoints.display()
+            );
             let options = LoadOptions {
                 side: side.map(|s| match s {
                     HandSide::Right => Side::Right,
@@ -112,13 +188,6 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             };
             let m = ManoModel::load_with(model, options).with_context(|| format!("loading {}", model.display()))?;
             let targets = read_keypoints(keypoints).with_context(|| format!("reading {}", keypoints.display()))?;
-            let opts = IkOptions {
-                pose_space: pca.map_or(PoseSpace::AxisAngle, PoseSpace::Pca),
-                flat_hand_mean: !mean_hand,
-                fit_shape: *fit_shape,
-                max_iterations: *max_iterations,
-                ..IkOptions::default()
-            };
             let solver = IkSolver::new(&m, opts.clone())?;
             let bar = ProgressBar::new(targets.len() as u64);
             bar.set_style(
@@ -170,4 +239,59 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// The files of a take fit.
+struct TakeInput<'a> {
+    path: &'a Path,
+    right_model: &'a Path,
+    left_model: Option<&'a Path>,
+}
+
+/// `mano fit` of a take parquet: both hands (as selected), every row kept, a fit parquet out.
+fn fit_take_file(input: &TakeInput<'_>, hands: Hands, opts: &TakeFitOptions, out: &Path) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        out.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet")),
+        "the fit of a take is parquet: name --out <file>.parquet (got {})",
+        out.display()
+    );
+    anyhow::ensure!(out != input.path, "--out {} is the input take", out.display());
+    let rows = read_take_parquet(input.path)?;
+    let load = |path: &Path, side: Side| {
+        ManoModel::load_with(path, LoadOptions { side: Some(side), ..LoadOptions::default() })
+            .with_context(|| format!("loading {}", path.display()))
+    };
+    let right = if hands != Hands::Left { Some(load(input.right_model, Side::Right)?) } else { None };
+    let left = match (hands, input.left_model) {
+        (Hands::Right, _) => None,
+        (_, Some(path)) => Some(load(path, Side::Left)?),
+        (Hands::Left, None) => anyhow::bail!("--hands left needs --left-model <MANO_LEFT file>"),
+        (Hands::Both, None) => {
+            let left_rows = rows.iter().filter(|r| r.hand == Hand::Left && r.has_joints()).count();
+            anyhow::ensure!(
+                left_rows == 0,
+                "{} has {left_rows} triangulated left-hand frames: pass --left-model <MANO_LEFT file>, or \
+                 --hands right to keep them unfitted",
+                input.path.display()
+            );
+            None
+        }
+    };
+    let take = input.path.file_stem().map_or_else(|| "take".into(), |s| s.to_string_lossy().into_owned());
+    let fit = fit_take(&take, &rows, [right.as_ref(), left.as_ref()], opts)?;
+    write_fit_parquet(out, &fit)?;
+    for hand in Hand::BOTH {
+        let all = fit.rows.iter().filter(|r| r.hand == hand).count();
+        let errors: Vec<f64> =
+            fit.fitted().filter(|(r, _)| r.hand == hand).map(|(_, f)| f.fit.report.mean_error).collect();
+        let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+        println!(
+            "{take} {}: {}/{all} hand-frames fitted, mean keypoint error {:.3} mm",
+            hand.name(),
+            errors.len(),
+            mean * 1e3
+        );
+    }
+    println!("{} rows ({} frame) → {}", fit.rows.len(), opts.frame.name(), out.display());
+    Ok(())
 }
