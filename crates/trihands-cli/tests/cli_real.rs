@@ -173,3 +173,78 @@ fn mano_fit_of_a_take_refuses_what_it_must_not_touch_and_names_corrupt_files() {
         assert!(help.contains(flag), "{flag} missing from --help:\n{help}");
     }
 }
+
+/// `dataset import-robot` on a joint-space Piper dataset (6 joints + gripper per frame, as lerobot's Piper
+/// recorders write it) recorded by the simulator's scripted expert: forward kinematics with a
+/// `base_from_camera` file gives the training set. (The 1e-9 m FK check is the unit test in
+/// `cmd::joint_space`; this is the command a user types.)
+#[test]
+fn import_robot_turns_joint_space_recordings_into_camera_frame_tcp() {
+    use std::collections::BTreeMap;
+    use trihands_dataset::lerobot::{Column, DatasetBuilder, FeatureInfo, write_v30};
+    use trihands_sim::motion::MotionStyle;
+    use trihands_sim::robot::{EpisodeConfig, RigConfig, RobotRig, ScriptedExpert, run_episode};
+    use trihands_sim::task::{EnvSpec, Split, TaskKind};
+
+    let rig = RobotRig::new(&RigConfig::default()).unwrap();
+    let spec = EnvSpec { task: TaskKind::ALL[0], split: Split::Train, seed: 5 };
+    let config = EpisodeConfig {
+        max_steps: 600,
+        execute_steps: 1,
+        record: true,
+        stop_on_success: false,
+        max_refusals: 0,
+        stream: None,
+    };
+    let outcome = run_episode(&rig, spec, &mut ScriptedExpert::new(MotionStyle::robot_expert(), 30), &config).unwrap();
+    let names: Vec<String> = (1..=6).map(|i| format!("joint_{i}.pos")).chain(["gripper.pos".to_string()]).collect();
+    let feature = FeatureInfo::float32(&names);
+    let features = vec![("action".to_string(), feature.clone()), ("observation.state".to_string(), feature)];
+    let mut builder = DatasetBuilder::new(30, Some("piper"), features).unwrap();
+    let row = |q: &[f64; 6], g: f64| q.iter().map(|&v| v as f32).chain([g as f32]).collect::<Vec<f32>>();
+    let action = outcome.frames.iter().flat_map(|f| row(&f.action_joints, f.action_gripper_m)).collect();
+    let state = outcome.frames.iter().flat_map(|f| row(&f.observation.joints, f.observation.gripper_m)).collect();
+    let cols = BTreeMap::from([
+        ("action".to_string(), Column::F32 { dim: 7, values: action }),
+        ("observation.state".to_string(), Column::F32 { dim: 7, values: state }),
+    ]);
+    builder.add_episode("pick up the cube", outcome.frames.len(), cols).unwrap();
+    let root = tempfile::tempdir().unwrap();
+    let src = root.path().join("piper_joints");
+    write_v30(&builder.finish(), &src, &[]).unwrap();
+    let t = rig.world_from_ego.translation.vector;
+    let q = rig.world_from_ego.rotation.coords;
+    let bfc = root.path().join("base_from_camera.json");
+    fs::write(
+        &bfc,
+        serde_json::json!({"translation": [t.x, t.y, t.z], "rotation_xyzw": [q.x, q.y, q.z, q.w]}).to_string(),
+    )
+    .unwrap();
+
+    let out = root.path().join("robot_set");
+    let joint_args = ["--joints-key", "action", "--joint-state-key", "observation.state", "--zero", "v1-6-3"];
+    let mut args = vec!["dataset", "import-robot", "--input", s(&src), "--out", s(&out), "--base-from-camera", s(&bfc)];
+    args.extend(joint_args);
+    ok(&args);
+    let set = trihands_dataset::trainset::TrainSet::open(&out).unwrap();
+    assert!(set.len() > 0);
+    assert_eq!(set.meta.source["pose_key"], "action.tcp");
+    assert_eq!(set.meta.source["state_key"], "observation.state.tcp");
+    // The pose-space fallback on the same dataset is refused: `action` holds 7 joint values, not a TCP pose.
+    let text = failure(&["dataset", "import-robot", "--input", s(&src), "--out", s(&root.path().join("x"))]);
+    assert!(text.contains("action") && text.contains("10"), "{text}");
+    // --joints-key needs the camera's pose and the zero convention.
+    let text = failure(&[
+        "dataset",
+        "import-robot",
+        "--input",
+        s(&src),
+        "--out",
+        s(&root.path().join("z")),
+        "--joints-key",
+        "action",
+    ]);
+    assert!(text.contains("--base-from-camera") && text.contains("--zero"), "{text}");
+    let help = ok(&["dataset", "import-robot", "--help"]);
+    assert!(help.contains("--joints-key") && help.contains("rotation_xyzw"), "{help}");
+}

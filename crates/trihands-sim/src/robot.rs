@@ -223,8 +223,10 @@ pub struct RobotObservation {
     pub ego: RgbImage,
     /// Wrist image.
     pub wrist: RgbImage,
-    /// Measured TCP in the ego camera frame.
+    /// Measured TCP in the ego camera frame: `world_from_ego⁻¹ · base_from_tcp(joints)`.
     pub camera_from_tcp: Pose,
+    /// Measured joints (rad, J1 first) the TCP was computed from (the arm's feedback).
+    pub joints: Joints,
     /// Measured gripper opening (m).
     pub gripper_m: f64,
     /// Gripper opening as a fraction of fully open.
@@ -327,8 +329,10 @@ pub struct EpisodeConfig {
 pub struct RecordedFrame {
     /// The observation.
     pub observation: RobotObservation,
-    /// Commanded TCP in the ego camera frame.
+    /// Commanded TCP in the ego camera frame (the chunk's step, before IK).
     pub action_camera_from_tcp: Pose,
+    /// Commanded joints (rad): the IK solution of that step sent to the arm.
+    pub action_joints: Joints,
     /// Commanded gripper opening (m) after the grasp command.
     pub action_gripper_m: f64,
 }
@@ -373,6 +377,7 @@ fn observe<B: trihands_robot::CanBus, C: trihands_robot::Clock>(
         ego,
         wrist,
         camera_from_tcp: rig.world_from_ego.inverse() * world_from_tcp,
+        joints: q.value,
         gripper_m,
         gripper_fraction: (gripper_m / rig.open_m()).clamp(0.0, 1.0),
     };
@@ -451,10 +456,11 @@ pub fn run_episode(
                     Some(o) => o,
                     None => observe(rig, &world, &driver, step)?.0,
                 };
-                let commanded = driver.last_command().map_or(rig.open_m(), |(_, g)| g);
+                let (action_joints, commanded) = driver.last_command().unwrap_or((observation.joints, rig.open_m()));
                 frames.push(RecordedFrame {
                     observation,
                     action_camera_from_tcp: s.camera_from_tcp,
+                    action_joints,
                     action_gripper_m: commanded,
                 });
             }

@@ -132,7 +132,15 @@ enum DatasetCommand {
         #[command(flatten)]
         opts: BuildOpts,
     },
-    /// Import a LeRobot v2.1/v3.0 robot dataset into a robot training set (LeRobot v3.0).
+    /// Import a LeRobot v2.1/v3.0 robot dataset into a robot training set (LeRobot v3.0): recorded as
+    /// camera-frame TCP poses (--pose-key), or in joint space (--joints-key: Piper joints + gripper, turned into
+    /// camera-frame TCP poses by forward kinematics with --base-from-camera).
+    #[command(after_help = "Joint space: lerobot's Piper recorders write `action` and `observation.state` as \
+joint_1.pos … joint_6.pos, gripper.pos (radians). `--joints-key action --joint-state-key observation.state \
+--base-from-camera cam.json --zero v1-6-3` computes camera_from_tcp = base_from_camera⁻¹ · base_from_tcp(q) per \
+frame. cam.json holds the camera's pose in the arm's base_link, in metres: {\"translation\": [x, y, z], \
+\"rotation_xyzw\": [qx, qy, qz, qw]} or {\"matrix\": [[4×4 rows]]}. Joints outside the arm's limits (by more than \
+0.05 rad) are refused with the row named: check --joint-units and --zero.")]
     ImportRobot {
         /// Source dataset root.
         #[arg(long)]
@@ -152,8 +160,29 @@ enum DatasetCommand {
         carry: Vec<String>,
         /// Feature with the measured TCP pose (same layout as --pose-key), stored as the proprioceptive
         /// state; default: the commanded pose at t.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "joint_state_key")]
         state_key: Option<String>,
+        /// Joint-space source: the feature with 6 Piper joints + gripper per frame (commanded; lerobot's Piper
+        /// recorders' `action`). Its forward kinematics replaces --pose-key. Needs --base-from-camera and --zero.
+        #[arg(long, requires_all = ["base_from_camera", "zero"])]
+        joints_key: Option<String>,
+        /// Joint-space measured state (6 joints + gripper, e.g. observation.state): its forward kinematics is
+        /// stored as the proprioceptive state (instead of --state-key).
+        #[arg(long, requires = "joints_key")]
+        joint_state_key: Option<String>,
+        /// JSON file with the camera's pose in the arm's base frame (see below), for --joints-key.
+        #[arg(long, value_name = "FILE")]
+        base_from_camera: Option<PathBuf>,
+        /// Firmware joint-zero convention the joints were recorded with (`legacy` before S-V1.6-3).
+        #[arg(long, value_enum)]
+        zero: Option<super::robot::Zero>,
+        /// Units of the recorded joint angles.
+        #[arg(long, value_enum, default_value = "rad")]
+        joint_units: super::joint_space::JointUnits,
+        /// TCP offset along the flange z axis for the forward kinematics (m, −1 to 1).
+        #[arg(long, default_value_t = trihands_robot::kinematics::DEFAULT_TCP_OFFSET_M, allow_hyphen_values = true,
+              value_parser = super::limits::f64_in(-1.0, false, 1.0))]
+        tcp_offset: f64,
         #[command(flatten)]
         opts: BuildOpts,
     },
@@ -380,9 +409,34 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             pb.finish_and_clear();
             println!("{}: {} episodes, {} samples", out.display(), set.dataset.episodes.len(), set.len());
         }
-        DatasetCommand::ImportRobot { input, out, pose_key, grasp_threshold, carry, state_key, opts } => {
+        DatasetCommand::ImportRobot {
+            input,
+            out,
+            pose_key,
+            grasp_threshold,
+            carry,
+            state_key,
+            joints_key,
+            joint_state_key,
+            base_from_camera,
+            zero,
+            joint_units,
+            tcp_offset,
+            opts,
+        } => {
             let pb = progress(3, "import-robot");
             let mut src = LeRobotDataset::open(input)?;
+            let (mut pose_key, mut state_key) = (pose_key.clone(), state_key.clone());
+            if let (Some(joints), Some(bfc), Some(zero)) = (joints_key, base_from_camera, zero) {
+                use super::joint_space::{add_tcp_column, read_base_from_camera};
+                let base_from_camera = read_base_from_camera(bfc)?;
+                let model = trihands_robot::ArmModel::piper((*zero).into())?
+                    .with_flange_from_tcp(trihands_geometry::Pose::translation(0.0, 0.0, *tcp_offset));
+                pose_key = add_tcp_column(&mut src, joints, &model, &base_from_camera, *joint_units)?;
+                if let Some(k) = joint_state_key {
+                    state_key = Some(add_tcp_column(&mut src, k, &model, &base_from_camera, *joint_units)?);
+                }
+            }
             // Carried video features are decoded into image columns (needs trihands-dataset's `video` feature).
             for k in carry {
                 if src.feature(k).is_some_and(|f| f.dtype == "video") {
@@ -392,12 +446,8 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             }
             pb.inc(1);
             let cfg = opts.config(src.info.fps);
-            let import = RobotImportConfig {
-                pose_key: pose_key.clone(),
-                grasp_threshold: *grasp_threshold,
-                carry: carry.clone(),
-                state_key: state_key.clone(),
-            };
+            let import =
+                RobotImportConfig { pose_key, grasp_threshold: *grasp_threshold, carry: carry.clone(), state_key };
             let set = import_robot(&src, &import, &cfg)?;
             pb.inc(1);
             set.write(out).with_context(|| format!("writing {}", out.display()))?;

@@ -28,7 +28,7 @@ pub struct RobotArgs {
 
 /// Firmware joint-zero convention (must match the arm: `legacy` before S-V1.6-3, `v1-6-3` from it on).
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
-enum Zero {
+pub(crate) enum Zero {
     /// Firmware older than S-V1.6-3 (URDF B).
     Legacy,
     /// Firmware S-V1.6-3 and later (URDF C).
