@@ -1,5 +1,6 @@
-//! The real-data chain through the CLI, stage by stage as a user types it: `triangulate` → per-take parquet →
-//! `mano fit` reading that parquet (both hands, every row kept, invalid rows marked).
+//! The real-data stages through the CLI, as a user types them: `triangulate` → per-take parquet →
+//! `mano fit` reading that parquet (both hands, every row kept, invalid rows marked), and `dataset import-robot`
+//! on a joint-space Piper dataset.
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -227,7 +228,7 @@ fn import_robot_turns_joint_space_recordings_into_camera_frame_tcp() {
     args.extend(joint_args);
     ok(&args);
     let set = trihands_dataset::trainset::TrainSet::open(&out).unwrap();
-    assert!(set.len() > 0);
+    assert!(!set.is_empty());
     assert_eq!(set.meta.source["pose_key"], "action.tcp");
     assert_eq!(set.meta.source["state_key"], "observation.state.tcp");
     // The pose-space fallback on the same dataset is refused: `action` holds 7 joint values, not a TCP pose.
