@@ -4,21 +4,22 @@
 //! (capped at `max_angle`); outside it the polynomial is not invertible and projections are rejected.
 
 use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
-use serde::{Deserialize, Serialize};
 
 use super::{CameraModel, ImageSize, at_most, is_positive, perspective_jacobian};
 use crate::error::{GeometryError, Result};
 
 /// Brown–Conrady camera.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "BrownConradyParams", into = "BrownConradyParams")]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(try_from = "BrownConradyParams", into = "BrownConradyParams"))]
 pub struct BrownConrady {
     params: BrownConradyParams,
     max_radius: f64,
 }
 
 /// The serialised parameters of [`BrownConrady`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct BrownConradyParams {
     /// Focal length along u (px).
     pub fx: f64,
@@ -33,7 +34,7 @@ pub struct BrownConradyParams {
     /// Image size.
     pub size: ImageSize,
     /// Largest accepted angle from the optical axis (radians); 80° when absent.
-    #[serde(default = "default_max_angle")]
+    #[cfg_attr(feature = "serde", serde(default = "default_max_angle"))]
     pub max_angle: f64,
 }
 

@@ -7,7 +7,6 @@
 //! first fold of the radial polynomial. Image bounds are not checked here (see `project_in_image`).
 
 use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
-use serde::{Deserialize, Serialize};
 
 use super::kannala_brandt::MAX_ANGLE_BELOW_90;
 use super::polynomial::{first_fold, invert_radial, radial, radial_map_with_jacobian};
@@ -18,15 +17,17 @@ use crate::error::{GeometryError, Result};
 pub const FISHEYE624_JSON_NAME: &str = "FisheyeRadTanThinPrism";
 
 /// Fisheye624 camera.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "Fisheye624Params", into = "Fisheye624Params")]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(try_from = "Fisheye624Params", into = "Fisheye624Params"))]
 pub struct Fisheye624 {
     params: Fisheye624Params,
     max_theta: f64,
 }
 
 /// The serialised parameters of [`Fisheye624`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Fisheye624Params {
     /// `[f, cx, cy, k0..k5, p0, p1, s0..s3]`, Aria's order.
     pub params: [f64; 15],

@@ -6,7 +6,6 @@
 //! (cameras.md §2.2): pixels with θ_d > π/2 are invalid.
 
 use nalgebra::{Matrix2x3, Vector2, Vector3};
-use serde::{Deserialize, Serialize};
 
 use super::polynomial::{first_fold, invert_radial, radial, radial_map_with_jacobian};
 use super::{CameraModel, ImageSize, at_most, is_positive, perspective_jacobian};
@@ -16,8 +15,9 @@ use crate::error::{GeometryError, Result};
 pub(crate) const MAX_ANGLE_BELOW_90: f64 = std::f64::consts::FRAC_PI_2 - 1e-6;
 
 /// Kannala–Brandt (OpenCV fisheye) camera. `fisheye::*` ignores skew, and so does this model.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(try_from = "KannalaBrandtParams", into = "KannalaBrandtParams")]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(try_from = "KannalaBrandtParams", into = "KannalaBrandtParams"))]
 pub struct KannalaBrandt {
     fx: f64,
     fy: f64,
@@ -29,7 +29,8 @@ pub struct KannalaBrandt {
 }
 
 /// The serialised parameters of [`KannalaBrandt`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct KannalaBrandtParams {
     /// Focal lengths (px).
     pub fx: f64,

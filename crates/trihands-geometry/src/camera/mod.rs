@@ -21,10 +21,10 @@ pub use kannala_brandt::KannalaBrandt;
 pub use pinhole::Pinhole;
 
 use nalgebra::{Matrix2x3, Vector2, Vector3};
-use serde::{Deserialize, Serialize};
 
 /// Image size in pixels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct ImageSize {
     /// Width (number of columns).
     pub width: u32,
@@ -82,8 +82,9 @@ pub trait CameraModel: Send + Sync {
 }
 
 /// A camera of any supported model, chosen at run time. Serialises as `{"model": "kannala_brandt", ...}`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "model", rename_all = "snake_case")]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(tag = "model", rename_all = "snake_case"))]
 pub enum AnyCamera {
     /// Ideal pinhole.
     Pinhole(Pinhole),

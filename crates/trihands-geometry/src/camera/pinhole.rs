@@ -1,13 +1,13 @@
 //! The ideal pinhole (Aria "Linear"; the target of undistortion).
 
 use nalgebra::{Matrix2x3, Matrix3, Vector2, Vector3};
-use serde::{Deserialize, Serialize};
 
 use super::{CameraModel, ImageSize, is_positive, perspective_jacobian};
 use crate::error::{GeometryError, Result};
 
 /// Pinhole camera: pixel = (fx·x/z + cx, fy·y/z + cy).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Pinhole {
     /// Focal length along u (px).
     pub fx: f64,
