@@ -32,6 +32,33 @@
 //! * Noise ([`noise`]): per-keypoint, per-axis Gaussian fitted between two label sources; injection at k·σ from
 //!   a seeded ChaCha8 generator.
 //! * Keypoint files ([`io`]): the JSON / CSV format that `trihands mano fit` reads.
+//!
+//! ## Example: forward pass and IK
+//! Load a model, pose it, and fit MANO parameters back to its 21 keypoints (the repository's synthetic
+//! model stands in for `MANO_RIGHT.pkl` here, whose licence keeps it out of the repository).
+//! ```
+//! use nalgebra::Vector3;
+//! use trihands_mano::ik::initial_guess;
+//! use trihands_mano::{HandPose, IkOptions, IkSolver, IkTarget, ManoModel, ManoParams};
+//!
+//! let model = ManoModel::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano/synthetic_mano_right.npz"))
+//!     .unwrap();
+//! let mut finger_pose = vec![0.0; 45];
+//! finger_pose[2] = 0.4; // bend the index MCP
+//! let truth = ManoParams {
+//!     global_orient: Vector3::new(0.2, -0.1, 0.3),
+//!     hand_pose: HandPose::AxisAngle(finger_pose),
+//!     transl: Vector3::new(0.05, 0.0, 0.4),
+//!     ..ManoParams::rest()
+//! };
+//! // 21 keypoints in metres: 16 joints and 5 fingertips, "MANO + tips" order.
+//! let keypoints = model.forward_keypoints(&truth).unwrap();
+//!
+//! let target = IkTarget::new(keypoints);
+//! let solver = IkSolver::new(&model, IkOptions::default()).unwrap();
+//! let fit = solver.fit_frame(&target, &initial_guess(&model, &target, true).unwrap()).unwrap();
+//! assert!(fit.report.mean_error < 1e-3, "{:?}", fit.report);
+//! ```
 
 pub mod error;
 pub mod forward;

@@ -34,6 +34,22 @@
 //!   to a rest pose first.
 //! * The action-chunk type ([`executor::ActionChunk`]: camera-frame TCP poses + [`executor::Grasp`]) is
 //!   defined here, to be aligned with the dataset crate later.
+//!
+//! # Example: kinematics and IK
+//! The TCP pose of a joint configuration, and the joints that reach a target TCP pose.
+//! ```
+//! use trihands_robot::{ArmModel, IkConfig, ZeroConvention, solve_tcp};
+//!
+//! let arm = ArmModel::piper(ZeroConvention::V1_6_3).unwrap();
+//! let q = [0.2, 0.8, -0.9, 0.1, 0.4, -0.2];
+//! let base_from_tcp = arm.base_from_tcp(&q);
+//!
+//! // Solve from the zero pose and check that the solution reaches the same TCP pose.
+//! let solution = solve_tcp(&arm, &base_from_tcp, &[0.0; 6], &IkConfig::default());
+//! assert!(solution.reachable && arm.within_limits(&solution.q));
+//! let reached = arm.base_from_tcp(&solution.q);
+//! assert!((reached.translation.vector - base_from_tcp.translation.vector).norm() < 1e-3);
+//! ```
 
 pub mod bus;
 pub mod clock;

@@ -70,6 +70,44 @@
 //! ## Drop reasons
 //! `not_annotated` (no record of the hand), `ego_pose_missing`, `ego_not_observed`, `too_few_cameras`
 //! (< `min_cameras` candidates), `no_valid_subset`. Non-finite keypoints are treated as missed detections.
+//!
+//! ## Example: one hand in one frame
+//! The ego camera (index 0, an Aria Fisheye624) and two exo GoPros (Kannala–Brandt) see a right hand;
+//! [`triangulate_hand`] picks the largest camera subset that meets the reprojection rule and refines the joints.
+//! ```
+//! use nalgebra::{Point3, Vector3};
+//! use trihands_geometry::CameraModel;
+//! use trihands_triangulation::select::{FrameCamera, HandOutcome};
+//! use trihands_triangulation::synthetic::{ego_camera, exo_camera, hand_joints_local, look_at};
+//! use trihands_triangulation::{Hand, SelectionConfig, triangulate_hand};
+//!
+//! let hand_centre = Vector3::new(0.0, 0.4, 1.0);
+//! let joints_in_world = hand_joints_local(Hand::Right, 0.3, 0.2).map(|j| j + hand_centre);
+//! let models = [ego_camera().unwrap(), exo_camera().unwrap(), exo_camera().unwrap()];
+//! let eyes = [Vector3::new(0.0, 0.0, 1.6), Vector3::new(1.5, 0.5, 1.5), Vector3::new(-1.5, 0.8, 1.4)];
+//! let cameras: Vec<FrameCamera> = models
+//!     .iter()
+//!     .zip(&eyes)
+//!     .map(|(camera, eye)| FrameCamera { camera, camera_from_world: Some(look_at(eye, &hand_centre, 0.0).inverse()) })
+//!     .collect();
+//! // The 2-D keypoints a detector would give (here: exact projections).
+//! let keypoints: Vec<_> = cameras
+//!     .iter()
+//!     .map(|c| {
+//!         let camera_from_world = c.camera_from_world.unwrap();
+//!         joints_in_world.map(|j| c.camera.project_in_image(&(camera_from_world * Point3::from(j)).coords))
+//!     })
+//!     .collect();
+//!
+//! let HandOutcome::Estimated(hand) = triangulate_hand(&cameras, 0, &keypoints, &SelectionConfig::default()).unwrap()
+//! else {
+//!     panic!("dropped")
+//! };
+//! assert_eq!(hand.num_cameras(), 3);
+//! for (estimate, truth) in hand.joints.iter().zip(&joints_in_world) {
+//!     assert!((estimate.unwrap() - truth).norm() < 1e-6);
+//! }
+//! ```
 
 pub mod accuracy;
 pub mod batch;
