@@ -22,7 +22,7 @@ pub(crate) const LAYERS: [&str; 7] = [
 /// Crates that must never have burn in their dependency tree.
 const BURN_FREE: [&str; 3] = ["trihands-dataset", "trihands-robot", "trihands-sim"];
 
-fn metadata(root: &Path) -> Result<Value> {
+pub(crate) fn metadata(root: &Path) -> Result<Value> {
     let out = Command::new("cargo")
         .args(["metadata", "--format-version", "1"])
         .current_dir(root)

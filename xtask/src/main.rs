@@ -2,7 +2,9 @@
 //!
 //! * `ci` — what `.ci/run` runs: format check, layer check, clippy with `-D warnings`, every test, a build of
 //!   the opt-in features that CI can compile but not run (SocketCAN), and the `video` feature of
-//!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested.
+//!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested; and
+//!   the checks that trihands-geometry works for other projects (`downstream.rs`: the downstream crate, `cargo
+//!   package`, `cargo doc` with `-D warnings`).
 //! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
 //!   measurements (`fixtures/<area>/bench_reference.py`, with `$TRIHANDS_PYTHON_<AREA>`, `$TRIHANDS_PYTHON` or
 //!   `python3`) where Python and their packages are available, then every issue's speed target: measured,
@@ -11,9 +13,11 @@
 //! * `fixtures --check` — regenerates the golden fixtures in a scratch copy where Python has the reference
 //!   libraries, and compares them numerically with the committed files.
 //! * `check-deps` — fails when a crate depends on a crate above its layer, or `dataset`/`robot` reach burn.
+//! * `downstream` — the trihands-geometry-as-a-dependency checks of `ci` on their own.
 
 mod bench;
 mod deps;
+mod downstream;
 mod fixtures;
 
 use std::path::{Path, PathBuf};
@@ -29,9 +33,10 @@ fn main() -> Result<()> {
         Some("bench") => bench::run(&root, &args[1..]),
         Some("fixtures") => fixtures::run(&root, &args[1..]),
         Some("check-deps") => deps::check(&root),
+        Some("downstream") => downstream::check(&root),
         _ => {
             eprintln!(
-                "usage: cargo xtask <ci | bench [--quick] [--no-run] [-p CRATE] | fixtures --check | check-deps>"
+                "usage: cargo xtask <ci | bench [--quick] [--no-run] [-p CRATE] | fixtures --check | check-deps | downstream>"
             );
             bail!("unknown or missing task")
         }
@@ -66,6 +71,9 @@ fn ci(root: &Path) -> Result<()> {
     // The mutation suite again with its output shown, so the log carries its trial count per reader
     // (same features as above: nothing is rebuilt; about 10 s).
     run_step(root, "cargo", &["test", "--workspace", "--test", "mutation", "--", "--nocapture"])?;
+    // trihands-geometry as other projects use it: core only, packaged, documented without warnings
+    // (its doctests and the public-API listing test ran with the workspace tests above).
+    downstream::check(root)?;
     if deps::package_has_feature(root, "trihands-robot", "socketcan")? {
         run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "socketcan"])?;
     }
