@@ -34,7 +34,7 @@
 //!   summary's `hand_frames_in` ([`take_is_complete`]); otherwise it is triangulated again.
 //!
 //! Outputs are replaced only where they are regular files: a symlink, directory or special file at an output
-//! path is refused ([`TriangulationError::UnsafeOutput`](crate::TriangulationError::UnsafeOutput)).
+//! path is refused ([`TriangulationError::UnsafeOutput`]).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
