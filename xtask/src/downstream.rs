@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 
-use crate::run_step;
+use crate::{run_step, run_step_with_env};
 
 const MANIFEST: &str = "examples/downstream/Cargo.toml";
 
@@ -37,24 +37,24 @@ pub(crate) fn check(root: &Path) -> Result<()> {
     // a local overlay of the ones packaged before. Not verified (that would build burn and arrow again);
     // offline, from the index cache the workspace build filled (online it spends minutes on index updates).
     timed("cargo package --workspace", || {
-        run_step(
-            root,
-            "cargo",
-            &[
-                "package",
-                "--workspace",
-                "--exclude",
-                "trihands-examples",
-                "--exclude",
-                "xtask",
-                "--no-verify",
-                "--offline",
-                "--allow-dirty",
-            ],
-        )
+        let args = [
+            "package",
+            "--workspace",
+            "--exclude",
+            "trihands-examples",
+            "--exclude",
+            "xtask",
+            "--no-verify",
+            "--allow-dirty",
+        ];
+        // A machine whose index cache lacks an entry the packaging resolves needs the registry once.
+        run_step(root, "cargo", &[&args[..], &["--offline"]].concat()).or_else(|e| {
+            eprintln!("offline packaging failed ({e:#}); again with the registry");
+            run_step(root, "cargo", &args)
+        })
     })?;
     timed("cargo doc -D warnings", || {
-        run_step_with_env(root, "cargo", &["doc", "--no-deps", "--workspace"], ("RUSTDOCFLAGS", "-D warnings"))
+        run_step_with_env(root, "cargo", &["doc", "--no-deps", "--workspace"], &[("RUSTDOCFLAGS", "-D warnings")])
     })?;
     Ok(())
 }
@@ -113,20 +113,6 @@ fn core_tree_is_lean(root: &Path) -> Result<()> {
     }
     let crates: std::collections::BTreeSet<&str> = tree.lines().filter(|l| !l.trim().is_empty()).collect();
     eprintln!("core dependency tree: {} crates, none of {}", crates.len(), OPTIONAL_DEPENDENCIES.join(", "));
-    Ok(())
-}
-
-fn run_step_with_env(dir: &Path, program: &str, args: &[&str], (key, value): (&str, &str)) -> Result<()> {
-    eprintln!("\n==> {key}={value:?} {program} {}", args.join(" "));
-    let status = Command::new(program)
-        .args(args)
-        .env(key, value)
-        .current_dir(dir)
-        .status()
-        .with_context(|| format!("could not start {program}"))?;
-    if !status.success() {
-        bail!("`{program} {}` failed with {status}", args.join(" "));
-    }
     Ok(())
 }
 

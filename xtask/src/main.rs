@@ -50,9 +50,16 @@ fn workspace_root() -> PathBuf {
 
 /// Runs a command in `dir`, echoing it, and fails if it fails.
 pub(crate) fn run_step(dir: &Path, program: &str, args: &[&str]) -> Result<()> {
-    eprintln!("\n==> {program} {}", args.join(" "));
+    run_step_with_env(dir, program, args, &[])
+}
+
+/// [`run_step`] with extra environment variables (echoed before the command).
+pub(crate) fn run_step_with_env(dir: &Path, program: &str, args: &[&str], env: &[(&str, &str)]) -> Result<()> {
+    let vars: String = env.iter().map(|(k, v)| format!("{k}={v:?} ")).collect();
+    eprintln!("\n==> {vars}{program} {}", args.join(" "));
     let status = Command::new(program)
         .args(args)
+        .envs(env.iter().copied())
         .current_dir(dir)
         .status()
         .with_context(|| format!("could not start {program}"))?;

@@ -257,16 +257,8 @@ pub fn record_human_demo_masked(
 
     // The rig.
     let ego_cam = ego_camera()?;
-    let AnyCamera::Fisheye624(fisheye) = &ego_cam else {
-        return Err(SimError::InvalidConfig("the synthetic ego camera is not a Fisheye624".into()));
-    };
-    let size = fisheye.image_size();
-    let render_size = ImageSize::new(
-        scaled_side(size.width, config.ego_render_scale),
-        scaled_side(size.height, config.ego_render_scale),
-    );
-    let ego_render_camera: AnyCamera =
-        rescale_fisheye624(fisheye, render_size, config.ego_render_scale, [0.0, 0.0])?.into();
+    let ego_render_camera = ego_render_camera(config)?;
+    let render_size = ego_render_camera.image_size();
     if let Some(mask) = ego_mask {
         let pixels = render_size.width as usize * render_size.height as usize;
         if mask.len() != pixels {
