@@ -13,12 +13,12 @@
 //! # Output columns (one row per input row; NaN where `valid` is false)
 //! `frame` u64, `hand` ("right"/"left"), `triangulation_status` (the input's `status`), `valid` bool,
 //! `status` ("fitted" or why not: `not_triangulated`, `too_few_joints`, `hand_not_fitted`), `num_joints` u8
-//! (joints present in the input), `global_orient` [3], `hand_pose` [45] (axis-angle of joints 1..15 *as the
+//! (joints present in the input), `global_orient` ×3, `hand_pose` ×45 (axis-angle of joints 1..15 *as the
 //! model applies them*: PCA expanded and `hands_mean` added, so use them with `flat_hand_mean = true`),
-//! `betas` [10], `transl` [3] (f64 fixed-size lists), `fit_error_m` / `fit_max_error_m` / `initial_error_m`
+//! `betas` ×10, `transl` ×3 (f64 fixed-size lists), `fit_error_m` / `fit_max_error_m` / `initial_error_m`
 //! (mean and largest keypoint error after the fit, mean before it, metres), `iterations` u32, `converged`
-//! bool, `fit_status` (the IK's stop reason, "" when not fitted), `tool_translation` [3] and `tool_rotation`
-//! [9] (row-major): `frame_from_tool` of the human tool frame ([`crate::tool`]) in the keypoint frame.
+//! bool, `fit_status` (the IK's stop reason, "" when not fitted), `tool_translation` ×3 and `tool_rotation`
+//! ×9 (row-major): `frame_from_tool` of the human tool frame ([`crate::tool`]) in the keypoint frame.
 //!
 //! File metadata: `trihands.format` = [`FIT_FORMAT`], `trihands.keypoint_frame` (`ego_camera` or `world`),
 //! `trihands.take`. A file at the output path is replaced only when it is itself a trihands MANO fit (by that
