@@ -63,12 +63,6 @@ impl Policy {
         Self::new(t.eval_model(), t.stats.clone(), &device)
     }
 
-    /// A snapshot of a model being trained (on `training_device`, an autodiff device), e.g. the weights of
-    /// the step a checkpoint rule selected, as an inference policy.
-    pub fn from_training_model(model: &PolicyModel, stats: &PolicyStats, training_device: &Device) -> Self {
-        Self::new(model.valid(), stats.clone(), &training_device.clone().inner())
-    }
-
     /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`] or [`Policy::save`], after checking
     /// the SHA-256 of the files it reads against the checkpoint's manifest (a mismatch is
     /// [`PolicyError::Checksum`] naming the file). A trainer checkpoint that keeps a moving average of the
