@@ -1,4 +1,4 @@
-//! The layer check: geometry → triangulation → mano → dataset → policy → robot → sim, with the CLI and xtask on
+//! The layer check: geometry → triangulation → mano → dataset → policy → robot → sim → pipeline, with the CLI and xtask on
 //! top, and no burn below the policy (dataset, robot and sim never reach it, not even transitively).
 
 use std::collections::{BTreeSet, HashMap};
@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 /// Project crates in layer order; a crate may depend only on crates before it.
-pub(crate) const LAYERS: [&str; 7] = [
+pub(crate) const LAYERS: [&str; 8] = [
     "trihands-geometry",
     "trihands-triangulation",
     "trihands-mano",
@@ -17,6 +17,7 @@ pub(crate) const LAYERS: [&str; 7] = [
     "trihands-policy",
     "trihands-robot",
     "trihands-sim",
+    "trihands-pipeline",
 ];
 
 /// Crates that must never have burn in their dependency tree.
