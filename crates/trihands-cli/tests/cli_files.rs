@@ -38,7 +38,7 @@ fn hidden(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-const TRAIN: [&str; 10] = ["policy", "train", "--steps", "1", "--batch", "2", "--ckpt-every", "0", "--val-every", "0"];
+const TRAIN: [&str; 10] = ["policy", "train-synthetic", "--steps", "1", "--batch", "2", "--ckpt-every", "0", "--val-every", "0"];
 
 fn train(out: &Path, extra: &[&str]) -> Output {
     let mut args: Vec<&str> = TRAIN.to_vec();
@@ -173,9 +173,9 @@ fn command_line_numbers_are_range_checked() {
     let o = s(&out);
     let cases: Vec<(Vec<&str>, &str)> = vec![
         // integers: zero and absurd sizes
-        (vec!["policy", "train", "--out", o, "--batch", "0"], "--batch"),
-        (vec!["policy", "train", "--out", o, "--batch", "100000000"], "--batch"),
-        (vec!["policy", "train", "--out", o, "--steps", "0"], "--steps"),
+        (vec!["policy", "train-synthetic", "--out", o, "--batch", "0"], "--batch"),
+        (vec!["policy", "train-synthetic", "--out", o, "--batch", "100000000"], "--batch"),
+        (vec!["policy", "train-synthetic", "--out", o, "--steps", "0"], "--steps"),
         (vec!["policy", "act", "--repeats", "0"], "--repeats"),
         (vec!["triangulate", "--make-synthetic", o, "--synthetic-frames", "1000000000"], "--synthetic-frames"),
         (vec!["triangulate", "x", "--out", o, "--max-gap", "99999999999"], "--max-gap"),
@@ -185,7 +185,7 @@ fn command_line_numbers_are_range_checked() {
         (vec!["undistort", "--calib", o, "--camera", "c", "--fov", "90", "--size", "100000x100000", o, o], "--size"),
         (vec!["undistort", "--calib", o, "--camera", "c", "--fov", "90", "--size", "0x10", o, o], "--size"),
         // floats: NaN, infinities, out of range
-        (vec!["policy", "train", "--out", o, "--lr", "NaN"], "--lr"),
+        (vec!["policy", "train-synthetic", "--out", o, "--lr", "NaN"], "--lr"),
         (vec!["undistort", "--calib", o, "--camera", "c", "--fov", "0", "--size", "10x10", o, o], "--fov"),
         (vec!["robot", "replay", "--zero", "v1-6-3", "--demo-seconds", "1e9"], "--demo-seconds"),
         (vec!["robot", "fk", "--zero", "v1-6-3", "--joints", "0,0,0,0,0,inf"], "--joints"),

@@ -2,19 +2,25 @@
 //!
 //! Each stage reads the files the previous one wrote and writes typed files of its own, so every stage
 //! runs alone (from the `trihands` CLI, an example, or a downstream crate) and a run is resumable stage by
-//! stage. Every stage takes a serde config whose defaults are written out in full by the CLI's
-//! `--print-config`.
+//! stage. Every stage takes a serde config ([`config`]: JSON or TOML, every field defaulted) whose defaults
+//! the CLI's `--print-config` writes out in full.
 //!
 //! | stage | reads | writes |
 //! |---|---|---|
 //! | triangulate | a raw Ego-Exo4D take (`egoexo_take.json`, calibrations, detector keypoints) | triangulation parquet |
 //! | mano fit | triangulation parquet | MANO parameters, fit errors and camera-frame tool poses (parquet) |
 //! | build human | tool poses + the take's ego video | LeRobot v3.0 human training set |
-//! | import robot | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
-//! | train | human and robot training sets | policy checkpoint |
-//! | act | checkpoint + observation files | an action chunk in robot units |
+//! | import robot ([`joint_space`] for Piper joint recordings) | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
+//! | [`train`] | human and robot training sets | a run folder: resumable `last/`, selected `best/` checkpoint |
+//! | [`act`] | checkpoint + observation file | an action chunk in robot units |
 #![warn(missing_docs)]
 
+pub mod act;
+pub mod config;
 pub mod error;
+pub mod joint_space;
+pub mod pose_file;
+pub mod presets;
+pub mod train;
 
 pub use error::{PipelineError, Result};

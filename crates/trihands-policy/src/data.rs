@@ -20,7 +20,7 @@ use crate::error::{PolicyError, Result};
 use crate::train::DataSource;
 
 /// Which columns of a training set feed the policy.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SourceConfig {
     /// Image feature of the ego camera.
     pub ego_key: String,

@@ -69,6 +69,7 @@ pub mod policy;
 pub mod siglip;
 pub mod synthetic;
 pub mod train;
+pub mod training_data;
 
 pub use batch::{ImageBatch, NormStats, Observation, PolicyStats, TrainBatch};
 /// burn, re-exported for callers that need its types (`Device`, tensors).
@@ -77,3 +78,4 @@ pub use config::{Embodiment, PolicyConfig, Variant};
 pub use error::{PolicyError, Result};
 pub use policy::{ActionChunk, Policy};
 pub use train::{DataSource, TrainConfig, Trainer};
+pub use training_data::{TrainingData, TrainingSetInfo};

@@ -11,6 +11,7 @@ use crate::error::{PolicyError, Result};
 use crate::flow;
 use crate::model::PolicyModel;
 use crate::train::{CONFIG_FILE, EMA_FILE, STATS_FILE, Trainer, WEIGHTS_FILE, read_json, verify_checkpoint};
+use crate::training_data::{DATA_FILE, TrainingData};
 
 /// A chunk of predicted actions, row-major `[batch, horizon, dim]`, denormalised.
 #[derive(Clone, Debug, PartialEq)]
@@ -42,13 +43,15 @@ pub struct Policy {
     pub model: PolicyModel,
     /// Normalisation statistics.
     pub stats: PolicyStats,
+    /// The training sets it was trained on (their columns and normalisers), when the checkpoint says.
+    pub data: Option<TrainingData>,
     device: Device,
 }
 
 impl Policy {
     /// Wraps a model and statistics.
     pub fn new(model: PolicyModel, stats: PolicyStats, device: &Device) -> Self {
-        Self { model, stats, device: device.clone() }
+        Self { model, stats, data: None, device: device.clone() }
     }
 
     /// A freshly initialised (untrained) policy, e.g. for latency measurements.
@@ -60,7 +63,7 @@ impl Policy {
     /// off autodiff.
     pub fn from_trainer(t: &Trainer) -> Self {
         let device = t.device().clone().inner();
-        Self::new(t.eval_model(), t.stats.clone(), &device)
+        Self { data: t.data.clone(), ..Self::new(t.eval_model(), t.stats.clone(), &device) }
     }
 
     /// Loads a checkpoint folder written by [`Trainer::save_checkpoint`] or [`Policy::save`], after checking
@@ -77,15 +80,22 @@ impl Policy {
         let model = PolicyModel::new(&config, device)?
             .try_load_file(&wpath)
             .map_err(|e| PolicyError::Weights { path: wpath.clone(), message: format!("{e:?}") })?;
-        Ok(Self::new(model, stats, device))
+        let data = crate::train::read_training_data(dir, &manifest)?;
+        Ok(Self { data, ..Self::new(model, stats, device) })
     }
 
     /// Writes an inference checkpoint (config, statistics, weights and the checksum manifest; no optimiser
     /// state, so it cannot be resumed) that [`Policy::load`] reads, with the same rules as
     /// [`Trainer::save_checkpoint`]: atomic, and refusing an output that is not a trihands checkpoint.
     pub fn save(&self, dir: &Path) -> Result<()> {
-        let files = [CONFIG_FILE, STATS_FILE, WEIGHTS_FILE];
+        let mut files = vec![CONFIG_FILE, STATS_FILE, WEIGHTS_FILE];
+        if self.data.is_some() {
+            files.push(DATA_FILE);
+        }
         crate::train::write_checkpoint(dir, 0, &files, &|| {}, |tmp| {
+            if let Some(data) = &self.data {
+                crate::train::write_json(&tmp.join(DATA_FILE), data)?;
+            }
             crate::train::write_json(&tmp.join(CONFIG_FILE), self.config())?;
             crate::train::write_json(&tmp.join(STATS_FILE), &self.stats)?;
             let wpath = tmp.join(WEIGHTS_FILE);

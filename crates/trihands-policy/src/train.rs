@@ -39,9 +39,11 @@ use crate::egobridge;
 use crate::error::{PolicyError, Result};
 use crate::flow;
 use crate::model::{FlowQuery, PolicyModel};
+use crate::training_data::{DATA_FILE, TrainingData};
 
 /// Optimisation settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct TrainConfig {
     /// Total optimisation steps (the cosine reaches its floor here).
     pub steps: usize,
@@ -173,6 +175,8 @@ pub struct Trainer {
     pub history: Vec<StepLog>,
     /// The moving average of the weights (off autodiff), when `train.ema_decay > 0`.
     ema: Option<PolicyModel>,
+    /// The training sets the run draws from (saved with the checkpoint when known).
+    pub data: Option<TrainingData>,
     device: Device,
 }
 
@@ -303,7 +307,18 @@ impl Trainer {
         let device = device.clone().autodiff();
         let model = PolicyModel::new_seeded(&config, train.seed, &device)?;
         let ema = (train.ema_decay > 0.0).then(|| model.valid());
-        Ok(Self { model, optim: optimizer(&train), step: 0, config, train, stats, history: Vec::new(), ema, device })
+        Ok(Self {
+            model,
+            optim: optimizer(&train),
+            step: 0,
+            config,
+            train,
+            stats,
+            history: Vec::new(),
+            ema,
+            data: None,
+            device,
+        })
     }
 
     /// The weights that are evaluated (validation, checkpoint selection, inference), off autodiff: the
@@ -411,7 +426,13 @@ impl Trainer {
         if self.ema.is_some() {
             files.push(EMA_FILE);
         }
+        if self.data.is_some() {
+            files.push(DATA_FILE);
+        }
         write_checkpoint(dir, self.step, &files, before_swap, |tmp| {
+            if let Some(data) = &self.data {
+                write_json(&tmp.join(DATA_FILE), data)?;
+            }
             write_json(&tmp.join(CONFIG_FILE), &self.config)?;
             write_json(&tmp.join(STATS_FILE), &self.stats)?;
             let state = TrainState { train: self.train.clone(), step: self.step, history: self.history.clone() };
@@ -465,6 +486,7 @@ impl Trainer {
                     .map_err(|e| PolicyError::Weights { path: epath.clone(), message: format!("{e:?}") })?,
             );
         }
+        t.data = read_training_data(dir, &manifest)?;
         t.step = state.step;
         t.history = state.history;
         Ok(t)
@@ -681,8 +703,13 @@ pub fn inspect_checkpoint_target(dir: &Path) -> Result<CheckpointTarget> {
             format!("it exists and is not a trihands checkpoint (no {MANIFEST_FILE}); nothing was changed"),
         ));
     }
-    let ours =
-        |n: &str| n == MANIFEST_FILE || n == EMA_FILE || CHECKPOINT_FILES.contains(&n) || AUXILIARY_FILES.contains(&n);
+    let ours = |n: &str| {
+        n == MANIFEST_FILE
+            || n == EMA_FILE
+            || n == DATA_FILE
+            || CHECKPOINT_FILES.contains(&n)
+            || AUXILIARY_FILES.contains(&n)
+    };
     if let Some((foreign, _)) = names.iter().find(|(n, f)| !*f || !ours(n)) {
         return Err(refused(
             dir,
@@ -692,6 +719,15 @@ pub fn inspect_checkpoint_target(dir: &Path) -> Result<CheckpointTarget> {
         ));
     }
     Ok(CheckpointTarget::Checkpoint)
+}
+
+/// The checkpoint's [`DATA_FILE`] when its manifest lists one (checksum verified), else `None`.
+pub fn read_training_data(dir: &Path, manifest: &CheckpointManifest) -> Result<Option<TrainingData>> {
+    if !manifest.files.contains_key(DATA_FILE) {
+        return Ok(None);
+    }
+    verify_checkpoint(dir, &[DATA_FILE])?;
+    Ok(Some(read_json(&dir.join(DATA_FILE))?))
 }
 
 /// SHA-256 (lower-case hex) of a file.

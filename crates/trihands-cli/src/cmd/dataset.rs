@@ -428,13 +428,14 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             let mut src = LeRobotDataset::open(input)?;
             let (mut pose_key, mut state_key) = (pose_key.clone(), state_key.clone());
             if let (Some(joints), Some(bfc), Some(zero)) = (joints_key, base_from_camera, zero) {
-                use super::joint_space::{add_tcp_column, read_base_from_camera};
-                let base_from_camera = read_base_from_camera(bfc)?;
+                use trihands_pipeline::joint_space::add_tcp_column;
+                let base_from_camera = trihands_pipeline::pose_file::read_pose(bfc)?;
+                let units = (*joint_units).into();
                 let model = trihands_robot::ArmModel::piper((*zero).into())?
                     .with_flange_from_tcp(trihands_geometry::Pose::translation(0.0, 0.0, *tcp_offset));
-                pose_key = add_tcp_column(&mut src, joints, &model, &base_from_camera, *joint_units)?;
+                pose_key = add_tcp_column(&mut src, joints, &model, &base_from_camera, units)?;
                 if let Some(k) = joint_state_key {
-                    state_key = Some(add_tcp_column(&mut src, k, &model, &base_from_camera, *joint_units)?);
+                    state_key = Some(add_tcp_column(&mut src, k, &model, &base_from_camera, units)?);
                 }
             }
             // Carried video features are decoded into image columns (needs trihands-dataset's `video` feature).

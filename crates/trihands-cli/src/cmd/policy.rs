@@ -1,7 +1,8 @@
 //! `trihands policy`: train, run and inspect the cotrained flow-matching policy.
 //!
-//! Until the dataset → policy glue lands, `train` and `act` use the built-in synthetic
-//! imitation task (`trihands_policy::synthetic`).
+//! `train` and `act --observation` are thin callers of `trihands_pipeline::{train, act}` on training sets
+//! and observation files; `train-synthetic` and `act` without an observation use the built-in synthetic
+//! imitation task (`trihands_policy::synthetic`), for smoke tests and latency.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -13,6 +14,11 @@ use trihands_policy::device::parse_device;
 use trihands_policy::synthetic::SyntheticTask;
 use trihands_policy::train::{CheckpointTarget, StepLog, inspect_checkpoint_target, step_rng};
 use trihands_policy::{Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer, Variant};
+
+use trihands_pipeline::act::{ActConfig, act_on_file};
+use trihands_pipeline::config::{ConfigFormat, render};
+use trihands_pipeline::presets::{PolicyPreset, VariantName};
+use trihands_pipeline::train::{Existing, TrainStageConfig};
 
 use super::limits::{f64_in, usize_in};
 
@@ -41,13 +47,19 @@ pub enum PolicyCommand {
         #[arg(long, default_value = "separate")]
         variant: String,
     },
-    /// Train on the synthetic task (cotraining unless --robot-only), writing checkpoints.
+    /// Train on human and robot training sets (cotraining unless --robot-only) into a run folder: `last/`
+    /// (resumable), `best/` (the lowest validation loss on held-out robot episodes), loss.csv, validation.csv,
+    /// loss.png. Settings come from --config (JSON or TOML; `--print-config` writes every default) and the
+    /// flags below, which override it.
+    #[command(after_help = "Example:\n  trihands policy train --robot sets/robot --human sets/human --out runs/cotrained --steps 10000\n  trihands policy train --print-config > train.json   # edit, then: trihands policy train --config train.json --out runs/a\n\n--out must be absent, empty, or a run this command wrote (replaced only with --force, continued with --resume). A second run with the same --out while one runs is refused.")]
+    Train(TrainArgs),
+    /// Train on the built-in synthetic imitation task (cotraining unless --robot-only), writing checkpoints.
     ///
     /// --out must be absent, an empty folder, or a trihands checkpoint (replaced only with --force, or when
     /// it is the --resume folder). A file, a symlink, or a folder that is not a trihands checkpoint (or that
     /// holds files trihands did not write) is refused before training starts, and nothing is changed. A
     /// second `policy train` with the same --out while one runs is refused (lock file `.<out>.run.lock`).
-    Train {
+    TrainSynthetic {
         /// Checkpoint folder (written atomically with a checksum manifest; also gets loss.csv, validation.csv
         /// and loss.png).
         #[arg(long)]
@@ -92,8 +104,22 @@ pub enum PolicyCommand {
         #[arg(long, default_value = "flex")]
         device: String,
     },
-    /// Sample an action chunk from a checkpoint for a synthetic observation and time it.
+    /// Sample an action chunk from a checkpoint: for an observation file (--observation: the chunk in robot
+    /// units, as JSON), or for a synthetic observation, timed.
     Act {
+        /// Observation file (JSON: ego_image, wrist_image, camera_from_tcp, gripper_fraction; see
+        /// `trihands_pipeline::act`). Needs a --checkpoint trained by `policy train`.
+        #[arg(long, requires = "checkpoint")]
+        observation: Option<PathBuf>,
+        /// Write the chunk JSON here (default: stdout), with --observation.
+        #[arg(long, requires = "observation")]
+        chunk_out: Option<PathBuf>,
+        /// Robot training set whose normaliser decodes the chunk (index into the run's robot sets).
+        #[arg(long, default_value_t = 0)]
+        robot_set: usize,
+        /// Sample from zero noise (the flow's deterministic sample), with --observation.
+        #[arg(long)]
+        zero_noise: bool,
         /// Checkpoint folder (omit for a random `--config` model).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
@@ -160,7 +186,8 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        PolicyCommand::Train {
+        PolicyCommand::Train(a) => train_sets(a),
+        PolicyCommand::TrainSynthetic {
             out,
             force,
             config,
@@ -236,7 +263,29 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
             println!("checkpoint, loss.csv, validation.csv and loss.png in {}", out.display());
             Ok(())
         }
-        PolicyCommand::Act { checkpoint, config, embodiment, seed, repeats, device } => {
+        PolicyCommand::Act {
+            observation: Some(obs),
+            chunk_out,
+            checkpoint: Some(checkpoint),
+            robot_set,
+            zero_noise,
+            seed,
+            device,
+            ..
+        } => {
+            let config = ActConfig { robot_set: *robot_set, seed: *seed, zero_noise: *zero_noise, device: device.clone() };
+            let chunk = act_on_file(checkpoint, obs, &config)?;
+            let text = serde_json::to_string_pretty(&chunk)? + "\n";
+            match chunk_out {
+                Some(path) => {
+                    super::write_atomic(path, text.as_bytes())?;
+                    eprintln!("{} steps ({} executed) written to {}", chunk.steps.len(), chunk.steps.iter().filter(|s| s.executed).count(), path.display());
+                }
+                None => print!("{text}"),
+            }
+            Ok(())
+        }
+        PolicyCommand::Act { checkpoint, config, embodiment, seed, repeats, device, .. } => {
             let dev = parse_device(device)?;
             let policy = match checkpoint {
                 Some(dir) => Policy::load(dir, &dev)?,
@@ -324,4 +373,136 @@ fn plot_losses(history: &[StepLog], path: &Path) -> anyhow::Result<()> {
     let mut png = std::io::Cursor::new(Vec::new());
     img.write_to(&mut png, image::ImageFormat::Png).with_context(|| format!("encoding {}", path.display()))?;
     super::write_atomic(path, png.get_ref())
+}
+
+/// Arguments of `trihands policy train`.
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Run folder (see above).
+    #[arg(long, required_unless_present = "print_config")]
+    out: Option<PathBuf>,
+    /// Stage config file (JSON, or TOML by extension); the flags below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the resolved config (every default written out; JSON, or TOML with --print-config toml) and exit.
+    #[arg(long, num_args = 0..=1, default_missing_value = "json", value_parser = ["json", "toml"])]
+    print_config: Option<String>,
+    /// Robot training set (repeatable; replaces the config's list).
+    #[arg(long)]
+    robot: Vec<PathBuf>,
+    /// Human training set (repeatable; replaces the config's list).
+    #[arg(long)]
+    human: Vec<PathBuf>,
+    /// Train on robot data only (the other arm of every comparison).
+    #[arg(long)]
+    robot_only: bool,
+    /// Policy architecture: `demo` (32² images), `tiny` (224²) or `paper`.
+    #[arg(long, value_parser = ["demo", "tiny", "paper"])]
+    preset: Option<String>,
+    /// `separate`, `shared`, `cls` or `egobridge`.
+    #[arg(long, value_parser = ["separate", "shared", "cls", "egobridge"])]
+    variant: Option<String>,
+    /// Optimisation steps (1 to 10 000 000).
+    #[arg(long, value_parser = usize_in(1, MAX_STEPS))]
+    steps: Option<usize>,
+    /// Minibatch size per embodiment (1 to 4096).
+    #[arg(long, value_parser = usize_in(1, MAX_BATCH))]
+    batch: Option<usize>,
+    /// Seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// `flex` (default), `ndarray`, `wgpu`, `cuda[:N]`.
+    #[arg(long)]
+    device: Option<String>,
+    /// Replace a previous run at --out.
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
+    /// Continue the run at --out from its `last/` checkpoint, with the config it was started with.
+    #[arg(long)]
+    resume: bool,
+}
+
+fn parse_named<T: serde::de::DeserializeOwned>(name: &str) -> anyhow::Result<T> {
+    Ok(serde_json::from_value(serde_json::Value::String(name.into()))?)
+}
+
+/// The config a `policy train` command line resolves to.
+fn resolve_train_config(a: &TrainArgs) -> anyhow::Result<TrainStageConfig> {
+    let mut c: TrainStageConfig = match &a.config {
+        Some(path) => trihands_pipeline::config::load(path)?,
+        None => TrainStageConfig::default(),
+    };
+    if !a.robot.is_empty() {
+        c.robot = a.robot.clone();
+    }
+    if !a.human.is_empty() {
+        c.human = a.human.clone();
+    }
+    if a.robot_only {
+        c.train.cotrain = false;
+    }
+    if let Some(p) = &a.preset {
+        c.preset = parse_named::<PolicyPreset>(p)?;
+    }
+    if let Some(v) = &a.variant {
+        c.variant = parse_named::<VariantName>(v)?;
+    }
+    if let Some(s) = a.steps {
+        c.train.steps = s;
+        c.train.warmup_steps = c.train.warmup_steps.min((s / 10).max(1));
+    }
+    if let Some(b) = a.batch {
+        c.train.batch_size = b;
+    }
+    if let Some(s) = a.seed {
+        c.train.seed = s;
+    }
+    if let Some(d) = &a.device {
+        c.device = d.clone();
+    }
+    Ok(c)
+}
+
+fn train_sets(a: &TrainArgs) -> anyhow::Result<()> {
+    let config = resolve_train_config(a)?;
+    if let Some(format) = &a.print_config {
+        let format = if format == "toml" { ConfigFormat::Toml } else { ConfigFormat::Json };
+        print!("{}", render(&config, format)?);
+        return Ok(());
+    }
+    let out = a.out.as_deref().context("--out is required")?;
+    let existing = if a.resume {
+        Existing::Resume
+    } else if a.force {
+        Existing::Replace
+    } else {
+        Existing::Refuse
+    };
+    let pb = ProgressBar::new(config.train.steps as u64);
+    pb.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} {msg} [{elapsed_precise}<{eta_precise}]")?);
+    let report = trihands_pipeline::train::train(&config, out, existing, &mut |p| {
+        pb.set_length(p.total as u64);
+        pb.set_position(p.step as u64);
+        pb.set_message(format!(
+            "robot {:.4} human {}",
+            p.log.robot,
+            p.log.human.map_or("-".into(), |h| format!("{h:.4}"))
+        ));
+        if let Some(v) = p.validation {
+            pb.println(format!("step {}: validation loss {v:.4}", p.step));
+        }
+    })?;
+    pb.finish_and_clear();
+    plot_losses(&report.history, &out.join("loss.png"))?;
+    let (step, loss) = report.best;
+    println!(
+        "trained on {} robot and {} human samples ({} robot samples held out); best/ holds step {step}{}; \
+         last/ resumes; loss.csv, validation.csv and loss.png in {}",
+        report.samples.0,
+        report.samples.1,
+        report.validation_samples,
+        if loss.is_finite() { format!(" (validation loss {loss:.4})") } else { " (no validation: the final weights)".into() },
+        out.display()
+    );
+    Ok(())
 }

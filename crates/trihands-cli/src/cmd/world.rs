@@ -119,26 +119,9 @@ const RELATIVE_POSITIONS: bool = true;
 /// Refused chunks an evaluation episode survives (the arm holds one step and the policy is asked again).
 const MAX_REFUSALS: usize = 10;
 
-/// The demo's policy: the tiny test configuration with 32² ego and 16² wrist images and 10-D actions
-/// (xyz, 6-D rotation, grasp) for both embodiments, blind to the proprioceptive pose.
+/// The demo's policy ([`trihands_pipeline::presets::demo_policy_config`]).
 pub fn demo_policy_config() -> PolicyConfig {
-    let mut c = PolicyConfig::tiny();
-    c.vision.image_size = 32;
-    c.vision.patch_size = 8;
-    c.wrist_image_size = 16;
-    c.human.action_dim = 10;
-    c.human.proprio_dim = 10;
-    c.robot.action_dim = 10;
-    c.robot.proprio_dim = 10;
-    // Augmentation stays off: at 32² a random crop moves the 2-px cube by centimetres (see ARCHITECTURE).
-    c.augment = None;
-    // The model sees only the gripper opening (feature 9) of the proprioception: with the pose visible it
-    // learned "move to where the cube usually is" instead of looking (ARCHITECTURE, "The diagnosis ladder").
-    c.masked_proprio = (0..9).collect();
-    // 25 of each 30-step chunk run open loop before the next policy call (the paper runs 15): chosen on the
-    // checkpoints of an earlier run, where re-planning more often made the flow policy stall (ARCHITECTURE).
-    c.execute = 25;
-    c
+    trihands_pipeline::presets::demo_policy_config()
 }
 
 fn bar(len: usize, what: &str) -> ProgressBar {
@@ -689,7 +672,33 @@ pub fn train_arm(
         Some((_, step, model)) => (step, model),
         None => (steps, trainer.eval_model()),
     };
-    let policy = Policy::new(model, trainer.stats.clone(), &trainer.device().clone().inner());
+    let mut policy = Policy::new(model, trainer.stats.clone(), &trainer.device().clone().inner());
+    // The checkpoint records the robot set's decoding, so `policy act --observation` runs it too.
+    policy.data = Some(trihands_policy::TrainingData {
+        robot: vec![trihands_policy::TrainingSetInfo {
+            samples: source.robot.len,
+            dropped: source.robot.dropped,
+            ..ChunkDecoder::new(&source.robot.normalizer).set
+        }],
+        human: source
+            .human
+            .as_ref()
+            .map(|h| trihands_policy::TrainingSetInfo {
+                path: "datasets/human".into(),
+                source: SourceConfig {
+                    ego_key: "observation.images.ego".into(),
+                    wrist_key: None,
+                    gripper_key: None,
+                    relative_positions: RELATIVE_POSITIONS,
+                },
+                space: ActionSpace { rotation: RotationRepr::SixD },
+                normalizer: h.normalizer.clone(),
+                samples: h.len,
+                dropped: h.dropped,
+            })
+            .into_iter()
+            .collect(),
+    });
     Ok(TrainedArm { policy, history: trainer.history.clone(), validation, selected_step, seconds })
 }
 
@@ -1011,44 +1020,48 @@ fn plot_losses(policies: &[TrainedPolicy], path: &Path) -> Result<()> {
 /// trained on it — into robot steps: relative positions made absolute with the normalised proprioception,
 /// denormalised by the robot set's statistics, decoded by the action space. The policy and the replay
 /// oracle share it, so the oracle proves this path.
-#[derive(Clone, Copy)]
-pub struct ChunkDecoder<'a> {
-    normalizer: &'a Normalizer,
-    space: ActionSpace,
+#[derive(Clone)]
+pub struct ChunkDecoder {
+    set: trihands_policy::TrainingSetInfo,
 }
 
-impl<'a> ChunkDecoder<'a> {
+impl ChunkDecoder {
     /// The demo's decoder for the robot set's normaliser.
-    pub fn new(normalizer: &'a Normalizer) -> Self {
-        Self { normalizer, space: ActionSpace { rotation: RotationRepr::SixD } }
+    pub fn new(normalizer: &Normalizer) -> Self {
+        Self {
+            set: trihands_policy::TrainingSetInfo {
+                path: "datasets/robot".into(),
+                source: robot_source(),
+                space: ActionSpace { rotation: RotationRepr::SixD },
+                normalizer: normalizer.clone(),
+                samples: 0,
+                dropped: 0,
+            },
+        }
     }
 
     /// The normalised proprioception of an observation (measured TCP pose and gripper opening).
     pub fn proprio(&self, obs: &RobotObservation) -> Vec<f32> {
-        let state = self.space.encode(&obs.camera_from_tcp, trihands_dataset::Grasp::NoOp);
-        proprio_vector(self.normalizer, &state, Some(obs.gripper_fraction))
+        let state = self.set.space.encode(&obs.camera_from_tcp, trihands_dataset::Grasp::NoOp);
+        proprio_vector(&self.set.normalizer, &state, Some(obs.gripper_fraction))
     }
 
-    /// Decodes `chunk` (`H·D` normalised values) given the normalised `proprio` it was predicted from.
+    /// Decodes `chunk` (`H·D` normalised values) given the normalised `proprio` it was predicted from, through
+    /// the same path as `policy act` ([`trihands_pipeline::act::decode_chunk`]).
     pub fn decode(&self, chunk: &[f32], proprio: &[f32]) -> trihands_sim::Result<Vec<trihands_robot::ActionStep>> {
-        let fail = |e: String| trihands_sim::SimError::InvalidConfig(format!("decoding a chunk: {e}"));
-        let d = self.space.dim();
-        let mut steps = Vec::with_capacity(chunk.len() / d.max(1));
-        for raw in chunk.chunks_exact(d) {
-            let mut v: Vec<f64> = raw.iter().map(|&x| f64::from(x)).collect();
-            if RELATIVE_POSITIONS {
-                to_absolute(&mut v, proprio);
-            }
-            self.normalizer.denormalize(&mut v);
-            let (pose, grasp) = self.space.decode(&v).map_err(|e| fail(e.to_string()))?;
-            let grasp = match grasp {
-                trihands_dataset::Grasp::Open => trihands_robot::Grasp::Open,
-                trihands_dataset::Grasp::Close => trihands_robot::Grasp::Close,
-                trihands_dataset::Grasp::NoOp => trihands_robot::Grasp::NoOp,
-            };
-            steps.push(trihands_robot::ActionStep { camera_from_tcp: pose, grasp });
-        }
-        Ok(steps)
+        let steps = trihands_pipeline::act::decode_chunk(&self.set, chunk, proprio)
+            .map_err(|e| trihands_sim::SimError::InvalidConfig(format!("decoding a chunk: {e}")))?;
+        Ok(steps
+            .into_iter()
+            .map(|s| trihands_robot::ActionStep {
+                camera_from_tcp: s.camera_from_tcp,
+                grasp: match s.grasp {
+                    trihands_dataset::Grasp::Open => trihands_robot::Grasp::Open,
+                    trihands_dataset::Grasp::Close => trihands_robot::Grasp::Close,
+                    trihands_dataset::Grasp::NoOp => trihands_robot::Grasp::NoOp,
+                },
+            })
+            .collect())
     }
 }
 
@@ -1059,7 +1072,7 @@ impl<'a> ChunkDecoder<'a> {
 /// learning.
 pub struct ReplayController<'a> {
     data: &'a EmbodimentData,
-    decoder: ChunkDecoder<'a>,
+    decoder: ChunkDecoder,
     rows: std::ops::Range<usize>,
 }
 
@@ -1094,7 +1107,7 @@ impl Controller for ReplayController<'_> {
 /// denormalised camera-frame TCP poses and ternary grasps.
 pub struct PolicyController<'a> {
     policy: &'a Policy,
-    decoder: ChunkDecoder<'a>,
+    decoder: ChunkDecoder,
     seed: u64,
     calls: u64,
     zero_noise: bool,
