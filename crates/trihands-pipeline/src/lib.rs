@@ -7,7 +7,7 @@
 //!
 //! | stage | reads | writes |
 //! |---|---|---|
-//! | triangulate | a raw Ego-Exo4D take (`egoexo_take.json`, calibrations, detector keypoints) | triangulation parquet |
+//! | [`triangulate`] | a raw Ego-Exo4D take (`egoexo_take.json`, calibrations, detector keypoints) | triangulation parquet |
 //! | mano fit | triangulation parquet | MANO parameters, fit errors and camera-frame tool poses (parquet) |
 //! | build human | tool poses + the take's ego video | LeRobot v3.0 human training set |
 //! | import robot ([`joint_space`] for Piper joint recordings) | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
@@ -22,5 +22,6 @@ pub mod joint_space;
 pub mod pose_file;
 pub mod presets;
 pub mod train;
+pub mod triangulate;
 
 pub use error::{PipelineError, Result};

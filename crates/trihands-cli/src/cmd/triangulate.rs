@@ -8,9 +8,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use trihands_triangulation::batch::{RunOptions, Shard, TakeStatus, run_takes_with};
-use trihands_triangulation::io::{expand_inputs, write_trihands_take};
-use trihands_triangulation::pipeline::TakeConfig;
+use trihands_pipeline::config::ConfigFormat;
+use trihands_pipeline::triangulate::{RunOptions, Shard, TakeConfig, TakeStatus, takes_in_shard, triangulate};
+use trihands_triangulation::io::write_trihands_take;
 use trihands_triangulation::select::{InlierCounting, SelectionConfig};
 use trihands_triangulation::synthetic::{SceneConfig, generate};
 
@@ -57,9 +57,14 @@ pub struct TriangulateArgs {
     /// Keep processing the other takes after a take fails; exit 0 unless every take failed.
     #[arg(long)]
     keep_going: bool,
-    /// A JSON file with the full pipeline configuration (`TakeConfig`); the flags below override it.
+    /// A config file with the full pipeline configuration (`TakeConfig`, JSON or TOML by extension; every
+    /// field optional); the flags below override it.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Print the resolved configuration (every default written out; JSON, or TOML with `--print-config toml`)
+    /// and exit.
+    #[arg(long, num_args = 0..=1, default_missing_value = "json", value_parser = ["json", "toml"])]
+    print_config: Option<String>,
     /// Selection preset: `robust` (default: the paper's rule plus the plausibility checks) or `paper` (the
     /// paper's rule exactly). It sets the plausibility checks of the configuration (after `--config`, before
     /// the flags below).
@@ -96,13 +101,8 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
         println!("wrote synthetic take ({} frames) to {}", args.synthetic_frames, dir.display());
         return Ok(());
     }
-    let input = args.input.as_ref().context("an input take directory, annotation file or manifest is required")?;
-    let out = args.out.as_ref().context("--out <dir> is required")?;
     let mut cfg = match &args.config {
-        Some(p) => serde_json::from_str::<TakeConfig>(
-            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
-        )
-        .with_context(|| format!("parsing {}", p.display()))?,
+        Some(p) => trihands_pipeline::config::load::<TakeConfig>(p)?,
         None => TakeConfig::default(),
     };
     if let Some(p) = args.preset {
@@ -130,9 +130,15 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
             Counting::Pooled => InlierCounting::Pooled,
         };
     }
+    if let Some(format) = &args.print_config {
+        let format = if format == "toml" { ConfigFormat::Toml } else { ConfigFormat::Json };
+        print!("{}", trihands_pipeline::config::render(&cfg, format)?);
+        return Ok(());
+    }
+    let input = args.input.as_ref().context("an input take directory, annotation file or manifest is required")?;
+    let out = args.out.as_ref().context("--out <dir> is required")?;
     let shard = args.shard.as_deref().map(Shard::parse).transpose()?;
-    let inputs = expand_inputs(input)?;
-    let mine = inputs.iter().enumerate().filter(|(k, _)| shard.is_none_or(|s| s.contains(*k))).count();
+    let mine = takes_in_shard(input, shard)?;
     let bar =
         if std::env::var_os("SLURM_JOB_ID").is_some() { ProgressBar::hidden() } else { ProgressBar::new(mine as u64) };
     bar.set_style(
@@ -140,7 +146,7 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let options = RunOptions { keep_going: args.keep_going };
-    let summary = run_takes_with(&inputs, out, shard, &cfg, options, &|t| {
+    let summary = triangulate(input, out, shard, &cfg, options, &|t| {
         bar.set_message(t.name.clone());
         bar.inc(1);
     })?;
