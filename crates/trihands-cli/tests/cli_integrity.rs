@@ -80,7 +80,7 @@ fn dataset_verify_checks_a_checkpoint() {
     let ck = dir.path().join("ck");
     let out = trihands(&[
         "policy",
-        "train",
+        "train-synthetic",
         "--steps",
         "1",
         "--batch",
@@ -110,7 +110,7 @@ fn a_second_writer_is_refused_while_another_process_holds_the_output() {
     let held = trihands_geometry::output::OutputLock::acquire(&ck, "run").unwrap();
     let out = trihands(&[
         "policy",
-        "train",
+        "train-synthetic",
         "--steps",
         "1",
         "--batch",
@@ -143,7 +143,7 @@ fn a_second_writer_is_refused_while_another_process_holds_the_output() {
     child.wait().unwrap();
     let out = trihands(&[
         "policy",
-        "train",
+        "train-synthetic",
         "--steps",
         "1",
         "--batch",
