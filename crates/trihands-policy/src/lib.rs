@@ -64,6 +64,7 @@ pub mod flow;
 mod fused;
 pub mod import;
 pub mod layers;
+pub mod memory;
 pub mod model;
 pub mod policy;
 pub mod siglip;

@@ -46,12 +46,27 @@ pub enum PolicyCommand {
         /// `separate`, `shared`, `cls` or `egobridge`.
         #[arg(long, default_value = "separate")]
         variant: String,
+        /// Also estimate the training memory per device (weights, gradients, Adam, weight average,
+        /// activations; see `trihands_policy::memory`).
+        #[arg(long)]
+        memory: bool,
+        /// Robot samples per step and device, with --memory.
+        #[arg(long, default_value_t = 16)]
+        robot_batch: usize,
+        /// Human samples per step and device (0: robot-only), with --memory.
+        #[arg(long, default_value_t = 16)]
+        human_batch: usize,
+        /// Precision of weights, gradients and activations, with --memory (Adam's moments stay f32).
+        #[arg(long, default_value = "f32", value_parser = ["f32", "bf16"])]
+        precision: String,
     },
     /// Train on human and robot training sets (cotraining unless --robot-only) into a run folder: `last/`
     /// (resumable), `best/` (the lowest validation loss on held-out robot episodes), loss.csv, validation.csv,
     /// loss.png. Settings come from --config (JSON or TOML; `--print-config` writes every default) and the
     /// flags below, which override it.
-    #[command(after_help = "Example:\n  trihands policy train --robot sets/robot --human sets/human --out runs/cotrained --steps 10000\n  trihands policy train --print-config > train.json   # edit, then: trihands policy train --config train.json --out runs/a\n\n--out must be absent, empty, or a run this command wrote (replaced only with --force, continued with --resume). A second run with the same --out while one runs is refused.")]
+    #[command(
+        after_help = "Example:\n  trihands policy train --robot sets/robot --human sets/human --out runs/cotrained --steps 10000\n  trihands policy train --print-config > train.json   # edit, then: trihands policy train --config train.json --out runs/a\n\n--out must be absent, empty, or a run this command wrote (replaced only with --force, continued with --resume). A second run with the same --out while one runs is refused."
+    )]
     Train(TrainArgs),
     /// Train on the built-in synthetic imitation task (cotraining unless --robot-only), writing checkpoints.
     ///
@@ -168,7 +183,7 @@ fn embodiment_named(name: &str) -> anyhow::Result<Embodiment> {
 /// Runs `trihands policy`.
 pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
     match &args.command {
-        PolicyCommand::Params { config, variant } => {
+        PolicyCommand::Params { config, variant, memory, robot_batch, human_batch, precision } => {
             let c = config_named(config, variant)?;
             let b = c.param_breakdown();
             println!("vision tower (SigLIP)   {:>15}", b.vision_tower);
@@ -183,6 +198,9 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
                     "paper's stated total    {PAPER_TOTAL_PARAMS:>15} (difference {})",
                     PAPER_TOTAL_PARAMS as i64 - b.total() as i64
                 );
+            }
+            if *memory {
+                print_memory(&c, *robot_batch, *human_batch, precision);
             }
             Ok(())
         }
@@ -273,13 +291,19 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
             device,
             ..
         } => {
-            let config = ActConfig { robot_set: *robot_set, seed: *seed, zero_noise: *zero_noise, device: device.clone() };
+            let config =
+                ActConfig { robot_set: *robot_set, seed: *seed, zero_noise: *zero_noise, device: device.clone() };
             let chunk = act_on_file(checkpoint, obs, &config)?;
             let text = serde_json::to_string_pretty(&chunk)? + "\n";
             match chunk_out {
                 Some(path) => {
                     super::write_atomic(path, text.as_bytes())?;
-                    eprintln!("{} steps ({} executed) written to {}", chunk.steps.len(), chunk.steps.iter().filter(|s| s.executed).count(), path.display());
+                    eprintln!(
+                        "{} steps ({} executed) written to {}",
+                        chunk.steps.len(),
+                        chunk.steps.iter().filter(|s| s.executed).count(),
+                        path.display()
+                    );
                 }
                 None => print!("{text}"),
             }
@@ -501,8 +525,35 @@ fn train_sets(a: &TrainArgs) -> anyhow::Result<()> {
         report.samples.0,
         report.samples.1,
         report.validation_samples,
-        if loss.is_finite() { format!(" (validation loss {loss:.4})") } else { " (no validation: the final weights)".into() },
+        if loss.is_finite() {
+            format!(" (validation loss {loss:.4})")
+        } else {
+            " (no validation: the final weights)".into()
+        },
         out.display()
     );
     Ok(())
+}
+
+fn print_memory(c: &PolicyConfig, robot_batch: usize, human_batch: usize, precision: &str) {
+    use trihands_policy::memory::{MemorySetting, Precision, estimate};
+    let p = if precision == "bf16" { Precision::Bf16 } else { Precision::F32 };
+    let setting = MemorySetting { robot_batch, human_batch, weights: p, activations: p, ema: true };
+    let e = estimate(c, &setting);
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    println!("\ntraining memory per device, batch {robot_batch} robot + {human_batch} human, {precision}:");
+    println!("weights                 {:>12.2} GiB", gib(e.weight_bytes));
+    println!("gradients               {:>12.2} GiB", gib(e.gradient_bytes));
+    println!("Adam moments (f32)      {:>12.2} GiB", gib(e.optimizer_bytes));
+    println!("weight average          {:>12.2} GiB", gib(e.ema_bytes));
+    println!("activations, robot      {:>12.2} GiB", gib(e.robot_activation_bytes));
+    println!("activations, human      {:>12.2} GiB", gib(e.human_activation_bytes));
+    println!("total                   {:>12.2} GiB", gib(e.total_bytes()));
+    for card in [24u64, 40, 80] {
+        let fits = e.total_bytes() <= card << 30;
+        println!("fits a {card} GB card:       {}", if fits { "yes" } else { "no" });
+    }
+    println!(
+        "(an estimate of what an unfused implementation keeps for the backward pass; see trihands_policy::memory)"
+    );
 }
