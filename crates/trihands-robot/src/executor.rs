@@ -30,6 +30,7 @@ use trihands_geometry::Pose;
 
 use crate::bus::CanBus;
 use crate::clock::{Clock, LoopTiming};
+use crate::collision::CollisionChecker;
 use crate::driver::PiperDriver;
 use crate::error::{Result, RobotError};
 use crate::ik::{IkConfig, solve_tcp};
@@ -161,6 +162,7 @@ pub struct ChunkExecutor {
     base_from_camera: Pose,
     config: ExecutorConfig,
     envelope: SafetyEnvelope,
+    collision: Option<CollisionChecker>,
     estop: EStop,
     gripper_m: f64,
     lateness_s: Vec<f64>,
@@ -177,7 +179,17 @@ impl ChunkExecutor {
     /// An executor for `model` with camera extrinsics `base_from_camera`.
     pub fn new(model: ArmModel, base_from_camera: Pose, config: ExecutorConfig, envelope: SafetyEnvelope) -> Self {
         let gripper_m = config.gripper_open_m;
-        Self { model, base_from_camera, config, envelope, estop: EStop::new(), gripper_m, lateness_s: Vec::new() }
+        let collision = envelope.collision.as_ref().map(|spec| CollisionChecker::new(&model, spec));
+        Self {
+            model,
+            base_from_camera,
+            config,
+            envelope,
+            collision,
+            estop: EStop::new(),
+            gripper_m,
+            lateness_s: Vec::new(),
+        }
     }
 
     /// The e-stop handle (clone it to another thread).
@@ -243,6 +255,9 @@ impl ChunkExecutor {
             };
             env.check_joints(step, &q)?;
             env.check_velocity(step, &q_prev, &q, dt)?;
+            if let Some(checker) = &self.collision {
+                checker.check_segment(step, &q_prev, &q)?;
+            }
             gripper = match s.grasp {
                 Grasp::Open => self.config.gripper_open_m,
                 Grasp::Close => self.config.gripper_closed_m,

@@ -53,6 +53,7 @@
 
 pub mod bus;
 pub mod clock;
+pub mod collision;
 pub mod driver;
 pub mod error;
 pub mod executor;

@@ -3,6 +3,7 @@
 use nalgebra::Vector3;
 use trihands_geometry::Pose;
 
+use crate::collision::{CollisionPair, CollisionSpec};
 use crate::kinematics::{DOF, JointLimit, Joints, SDK_JOINT_LIMITS};
 
 /// Why a command (or a whole action chunk) was refused. Nothing of a refused chunk is sent.
@@ -80,6 +81,25 @@ pub enum SafetyViolation {
     /// No (fresh) joint feedback to start from.
     #[error("no fresh joint feedback to plan from")]
     NoFeedback,
+    /// The joint-space segment into this step brings two bodies of the arm, or a body and an obstacle,
+    /// closer than the collision margin ([`crate::collision`]).
+    #[error(
+        "step {step}: collision {pair} at t = {t:.3} of the segment (joints {joints_rad:.3?} rad): {distance_m:.4} m apart, margin {margin_m} m"
+    )]
+    Collision {
+        /// Step index.
+        step: usize,
+        /// What collides.
+        pair: CollisionPair,
+        /// The sample, as the fraction of the segment from the previous step's joints (0) to this step's (1).
+        t: f64,
+        /// Joints at the sample (rad).
+        joints_rad: Joints,
+        /// Distance between the shapes there (m; a lower bound when above the margin).
+        distance_m: f64,
+        /// The margin (m).
+        margin_m: f64,
+    },
 }
 
 /// Limits checked before anything is sent.
@@ -101,12 +121,17 @@ pub struct SafetyEnvelope {
     pub ik_position_tolerance_m: f64,
     /// IK residual accepted as reached (rad).
     pub ik_orientation_tolerance_rad: f64,
+    /// Self-collision and obstacle checking of every joint-space segment between planned steps
+    /// ([`crate::collision`]); `None` turns it off.
+    pub collision: Option<CollisionSpec>,
 }
 
 impl Default for SafetyEnvelope {
     /// The SDK joint limits, half the URDF joint speeds (2.5 rad/s, J6 1.5 rad/s), a box in front of
     /// the arm (x 0.05–0.65 m, y ±0.5 m, z 0.02–0.7 m), 3 cm / 0.3 rad per 30 Hz step (0.9 m/s), and the
-    /// IK acceptance tolerances 0.1 mm / 0.001 rad.
+    /// IK acceptance tolerances 0.1 mm / 0.001 rad, and collision checking of the Piper's links against
+    /// each other and the table (z ≤ 0) with a 1 cm margin ([`CollisionSpec::piper_on_table`]; its embedded
+    /// data is checked by the crate's tests, so it is present).
     fn default() -> Self {
         Self {
             joint_limits: SDK_JOINT_LIMITS,
@@ -117,6 +142,7 @@ impl Default for SafetyEnvelope {
             max_tcp_step_rad: 0.3,
             ik_position_tolerance_m: 1e-4,
             ik_orientation_tolerance_rad: 1e-3,
+            collision: CollisionSpec::piper_on_table().ok(),
         }
     }
 }
