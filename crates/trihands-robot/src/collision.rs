@@ -218,7 +218,9 @@ impl Scene {
                     }
                 }
                 ObstacleShape::Cuboid { centre_m, half_extents_m, rpy_rad } => {
-                    if !finite(&centre_m) || !finite(&rpy_rad) || !half_extents_m.iter().all(|h| h.is_finite() && *h > 0.0)
+                    if !finite(&centre_m)
+                        || !finite(&rpy_rad)
+                        || !half_extents_m.iter().all(|h| h.is_finite() && *h > 0.0)
                     {
                         return bad("the box needs a finite centre and rotation and positive half extents");
                     }
@@ -301,7 +303,12 @@ fn embedded<T: serde::de::DeserializeOwned>(text: &str, name: &str) -> Result<T>
 impl CollisionSpec {
     /// Validates and bundles the parts: unique body names, allowed pairs and ignored links that name
     /// bodies, well-formed shapes and obstacles, `0 < max_sample_motion_m ≤ margin_m`.
-    pub fn new(bodies: Vec<LinkBody>, allowed: Vec<AllowedPair>, scene: Scene, config: CollisionConfig) -> Result<Self> {
+    pub fn new(
+        bodies: Vec<LinkBody>,
+        allowed: Vec<AllowedPair>,
+        scene: Scene,
+        config: CollisionConfig,
+    ) -> Result<Self> {
         let err = |m: String| Err(RobotError::InvalidInput(format!("collision spec: {m}")));
         let known = |n: &str| bodies.iter().any(|b| b.name == n);
         for (i, b) in bodies.iter().enumerate() {
@@ -309,7 +316,9 @@ impl CollisionSpec {
                 return err(format!("body {:?} appears twice", b.name));
             }
             let ok = match b.shape {
-                BodyShape::Cuboid { min_m, max_m } => (0..3).all(|k| min_m[k].is_finite() && max_m[k].is_finite() && min_m[k] < max_m[k]),
+                BodyShape::Cuboid { min_m, max_m } => {
+                    (0..3).all(|k| min_m[k].is_finite() && max_m[k].is_finite() && min_m[k] < max_m[k])
+                }
                 BodyShape::Capsule { a_m, b_m, radius_m } => {
                     a_m.iter().chain(&b_m).all(|v| v.is_finite()) && radius_m.is_finite() && radius_m > 0.0
                 }
@@ -514,7 +523,12 @@ impl CollisionChecker {
                     BodyShape::Cuboid { min_m, max_m } => {
                         let (lo, hi) = (v3(min_m), v3(max_m));
                         let (c, h) = ((lo + hi) / 2.0, (hi - lo) / 2.0);
-                        (Pose::from_parts(Translation3::from(c), UnitQuaternion::identity()), Solid::Cuboid(Cuboid::new(vf(h))), c, h.norm())
+                        (
+                            Pose::from_parts(Translation3::from(c), UnitQuaternion::identity()),
+                            Solid::Cuboid(Cuboid::new(vf(h))),
+                            c,
+                            h.norm(),
+                        )
                     }
                     BodyShape::Capsule { a_m, b_m, radius_m } => {
                         let (a, bb) = (v3(a_m), v3(b_m));
@@ -526,7 +540,11 @@ impl CollisionChecker {
                 // Joint i (1-based) turns this body when i ≤ frame; its lever is the path from joint i's
                 // origin to this frame's origin plus the body's reach.
                 let lever = std::array::from_fn(|i| {
-                    if i < frame { offsets.get(i + 1..frame).map_or(0.0, |o| o.iter().sum::<f64>()) + reach } else { 0.0 }
+                    if i < frame {
+                        offsets.get(i + 1..frame).map_or(0.0, |o| o.iter().sum::<f64>()) + reach
+                    } else {
+                        0.0
+                    }
                 });
                 Body { frame, frame_from_solid, solid, centre, radius, lever }
             })
@@ -540,7 +558,13 @@ impl CollisionChecker {
                     let n = v3(normal).normalize();
                     let solid = Solid::HalfSpace(HalfSpace::new(vf(n).normalize()));
                     let world = Pose::from_parts(Translation3::from(n * offset_m), UnitQuaternion::identity());
-                    ObstacleBody { world_from_solid: world, solid, plane: Some((n, offset_m)), centre: Vector3::zeros(), radius: 0.0 }
+                    ObstacleBody {
+                        world_from_solid: world,
+                        solid,
+                        plane: Some((n, offset_m)),
+                        centre: Vector3::zeros(),
+                        radius: 0.0,
+                    }
                 }
                 ObstacleShape::Cuboid { centre_m, half_extents_m, rpy_rad } => {
                     let [r, p, y] = rpy_rad;
@@ -609,8 +633,12 @@ impl CollisionChecker {
         let mut pose = Pose::identity();
         for (i, (j, v)) in self.model.chain().joints().iter().zip(q).enumerate() {
             let motion = match j.kind {
-                JointKind::Revolute => Pose::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&j.axis, *v)),
-                JointKind::Prismatic => Pose::from_parts(Translation3::from(j.axis.into_inner() * *v), UnitQuaternion::identity()),
+                JointKind::Revolute => {
+                    Pose::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&j.axis, *v))
+                }
+                JointKind::Prismatic => {
+                    Pose::from_parts(Translation3::from(j.axis.into_inner() * *v), UnitQuaternion::identity())
+                }
             };
             pose = pose * j.parent_from_joint * motion;
             if let Some(f) = frames.get_mut(i + 1) {
@@ -622,7 +650,14 @@ impl CollisionChecker {
 
     /// A lower bound on the distance of pair `(i, other)` from bounding spheres, and the exact distance
     /// when the bound is not above `exact_below`.
-    fn pair_distance(&self, frames: &[Pose; DOF + 1], i: usize, other: Other, exact_below: f64, exact: &mut usize) -> f64 {
+    fn pair_distance(
+        &self,
+        frames: &[Pose; DOF + 1],
+        i: usize,
+        other: Other,
+        exact_below: f64,
+        exact: &mut usize,
+    ) -> f64 {
         let Some(a) = self.bodies.get(i) else { return f64::INFINITY };
         let world_a = frames.get(a.frame).copied().unwrap_or_else(Pose::identity);
         let ca = world_a * nalgebra::Point3::from(a.centre);
@@ -708,7 +743,8 @@ impl CollisionChecker {
                         });
                     }
                     let r = pair_rate(*i, *o);
-                    *when = if r > 0.0 { t + (d - cfg.margin_m).max(cfg.max_sample_motion_m) / r } else { f64::INFINITY };
+                    *when =
+                        if r > 0.0 { t + (d - cfg.margin_m).max(cfg.max_sample_motion_m) / r } else { f64::INFINITY };
                 }
                 next = next.min(*when);
             }

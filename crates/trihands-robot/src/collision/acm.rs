@@ -10,9 +10,12 @@
 //!   uniformly within the model's joint limits (MoveIt's "always in collision");
 //! * `default`: the shapes touch at the zero pose `q = 0` (MoveIt's "default").
 //!
+//! "Touch" means what a collision means to the checker: closer than the margin (default 1 cm), so the
+//! zero pose, where the Piper rests folded with link4 8 mm above link2's box, is not refused.
+//!
 //! MoveIt also disables pairs that never touched in the samples, to save time; they stay checked here.
-//! The committed `piper_acm.json` is this function's output for the Piper (`V1_6_3` model, 10 000 samples,
-//! seed 16); `tests/collision.rs` regenerates it and fails when it differs (`TRIHANDS_REGENERATE=1`
+//! The committed `piper_acm.json` is this function's output for the Piper (`V1_6_3` model, default margin, 10 000
+//! samples, seed 16); `tests/collision.rs` regenerates it and fails when it differs (`TRIHANDS_REGENERATE=1`
 //! rewrites it).
 
 use rand::{Rng, SeedableRng};
@@ -26,12 +29,19 @@ use crate::kinematics::{ArmModel, DOF, Joints};
 pub const ALWAYS_FRACTION: f64 = 0.95;
 
 /// The allowed pairs of `bodies` on `model` (see the module docs), from `samples` random configurations.
-pub fn sample_allowed_collisions(model: &ArmModel, bodies: &[LinkBody], samples: usize, seed: u64) -> Result<AcmFile> {
-    let spec = CollisionSpec::new(bodies.to_vec(), Vec::new(), Scene::default(), CollisionConfig::default())?;
+pub fn sample_allowed_collisions(
+    model: &ArmModel,
+    bodies: &[LinkBody],
+    config: &CollisionConfig,
+    samples: usize,
+    seed: u64,
+) -> Result<AcmFile> {
+    let spec = CollisionSpec::new(bodies.to_vec(), Vec::new(), Scene::default(), *config)?;
+    let margin = config.margin_m;
     let checker = CollisionChecker::new(model, &spec);
     let touching = |frames: &[trihands_geometry::Pose; DOF + 1], i: usize, j: usize| {
         let mut exact = 0;
-        checker.pair_distance(frames, i, Other::Body(j), 0.0, &mut exact) <= 0.0
+        checker.pair_distance(frames, i, Other::Body(j), margin, &mut exact) < margin
     };
     let zero_length_link = |f: usize| {
         model.chain().joints().get(f + 1).is_some_and(|j| j.parent_from_joint.translation.vector.norm() < 1e-9)
@@ -74,7 +84,8 @@ pub fn sample_allowed_collisions(model: &ArmModel, bodies: &[LinkBody], samples:
         }
     }
     Ok(AcmFile {
-        generator: "trihands_robot::collision::acm::sample_allowed_collisions (tests/collision.rs regenerates it)".into(),
+        generator: "trihands_robot::collision::acm::sample_allowed_collisions (tests/collision.rs regenerates it)"
+            .into(),
         samples,
         seed,
         allowed,
