@@ -111,6 +111,9 @@ enum Goal {
     RateAtLeast(f64),
     /// Mean time below this many milliseconds.
     TimeBelowMs(f64),
+    /// Median time per element (criterion's median over the throughput's elements) below this many
+    /// milliseconds.
+    MedianPerElementBelowMs(f64),
 }
 
 /// The issues' speed targets: (issue, criterion id, goal).
@@ -147,6 +150,9 @@ const TARGETS: &[(u32, &str, Goal)] = &[
         Goal::FasterThan { reference: "policy/train_step_tiny/pytorch_best_ms", factor: 1.0 },
     ),
     (6, "policy/act_tiny", Goal::TimeBelowMs(50.0)),
+    (16, "robot/collision/segment_demo_replay", Goal::MedianPerElementBelowMs(0.1)),
+    (16, "robot/collision/segment_grasp_approach", Goal::MedianPerElementBelowMs(0.1)),
+    (16, "robot/collision/segment_worst_random", Goal::MedianPerElementBelowMs(0.1)),
 ];
 
 fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
@@ -182,6 +188,11 @@ fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
                 let ms = row.mean_ns / 1e6;
                 (format!("< {}", format_time(bound * 1e6)), Some(bound / ms), Some(ms < *bound))
             }
+            Goal::MedianPerElementBelowMs(bound) => {
+                let per = row.throughput.as_ref().map_or(1.0, |(_, n)| n.max(1.0));
+                let ms = row.median_ns / per / 1e6;
+                (format!("median < {} each", format_time(bound * 1e6)), Some(bound / ms), Some(ms < *bound))
+            }
         };
         let measured = match rate {
             Some(r) => format!("{} ({}/s)", format_time(row.mean_ns), human(r)),
@@ -201,6 +212,7 @@ fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
 struct Row {
     id: String,
     mean_ns: f64,
+    median_ns: f64,
     /// `(kind, amount per iteration)` from the benchmark's throughput.
     throughput: Option<(String, f64)>,
 }
@@ -243,11 +255,12 @@ fn read_row(new_dir: &Path) -> Option<Row> {
     let est: Value = serde_json::from_str(&std::fs::read_to_string(new_dir.join("estimates.json")).ok()?).ok()?;
     let id = bench["full_id"].as_str()?.to_owned();
     let mean_ns = est["mean"]["point_estimate"].as_f64()?;
+    let median_ns = est["median"]["point_estimate"].as_f64()?;
     let throughput = match &bench["throughput"] {
         Value::Object(t) => t.iter().next().and_then(|(kind, n)| Some((kind.clone(), n.as_f64()?))),
         _ => None,
     };
-    Some(Row { id, mean_ns, throughput })
+    Some(Row { id, mean_ns, median_ns, throughput })
 }
 
 fn format_time(ns: f64) -> String {

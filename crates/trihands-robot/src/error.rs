@@ -31,6 +31,9 @@ pub enum RobotError {
     /// A command was refused by the safety envelope; nothing was sent.
     #[error("safety: {0}")]
     Safety(#[from] SafetyViolation),
+    /// parry could not answer a collision query.
+    #[error("collision query: {0}")]
+    CollisionQuery(#[from] crate::collision::QueryError),
     /// The CAN bus failed.
     #[error("CAN bus: {0}")]
     Bus(String),

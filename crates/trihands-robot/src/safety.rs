@@ -3,7 +3,7 @@
 use nalgebra::Vector3;
 use trihands_geometry::Pose;
 
-use crate::collision::{CollisionPair, CollisionSpec};
+use crate::collision::{CollisionPair, CollisionSpec, QueryError};
 use crate::kinematics::{DOF, JointLimit, Joints, SDK_JOINT_LIMITS};
 
 /// Why a command (or a whole action chunk) was refused. Nothing of a refused chunk is sent.
@@ -82,9 +82,10 @@ pub enum SafetyViolation {
     #[error("no fresh joint feedback to plan from")]
     NoFeedback,
     /// The joint-space segment into this step brings two bodies of the arm, or a body and an obstacle,
-    /// closer than the collision margin ([`crate::collision`]).
+    /// closer than the collision margin, or a moving pair within the margin plus the checker's tolerance
+    /// ([`crate::collision`]).
     #[error(
-        "step {step}: collision {pair} at t = {t:.3} of the segment (joints {joints_rad:.3?} rad): {distance_m:.4} m apart, margin {margin_m} m"
+        "step {step}: collision {pair} at t = {t:.3} of the segment (joints {joints_rad:.3?} rad): {distance_m:.4} m apart, {required_m:.4} m needed there (margin {margin_m} m)"
     )]
     Collision {
         /// Step index.
@@ -95,10 +96,21 @@ pub enum SafetyViolation {
         t: f64,
         /// Joints at the sample (rad).
         joints_rad: Joints,
-        /// Distance between the shapes there (m; a lower bound when above the margin).
+        /// Distance between the shapes there (m).
         distance_m: f64,
+        /// The clearance needed at that sample: the margin, plus the tolerance while the pair moves on
+        /// (m).
+        required_m: f64,
         /// The margin (m).
         margin_m: f64,
+    },
+    /// parry could not measure a pair's distance on the segment into this step, so it is not proven free.
+    #[error("step {step}: {error}")]
+    CollisionQuery {
+        /// Step index.
+        step: usize,
+        /// The failed query.
+        error: QueryError,
     },
 }
 
@@ -122,16 +134,17 @@ pub struct SafetyEnvelope {
     /// IK residual accepted as reached (rad).
     pub ik_orientation_tolerance_rad: f64,
     /// Self-collision and obstacle checking of every joint-space segment between planned steps
-    /// ([`crate::collision`]); `None` turns it off.
+    /// ([`crate::collision`]); `None` (the default) turns it off, [`SafetyEnvelope::with_collision`] on.
     pub collision: Option<CollisionSpec>,
 }
 
 impl Default for SafetyEnvelope {
     /// The SDK joint limits, half the URDF joint speeds (2.5 rad/s, J6 1.5 rad/s), a box in front of
     /// the arm (x 0.05–0.65 m, y ±0.5 m, z 0.02–0.7 m), 3 cm / 0.3 rad per 30 Hz step (0.9 m/s), and the
-    /// IK acceptance tolerances 0.1 mm / 0.001 rad, and collision checking of the Piper's links against
-    /// each other and the table (z ≤ 0) with a 1 cm margin ([`CollisionSpec::piper_on_table`]; its embedded
-    /// data is checked by the crate's tests, so it is present).
+    /// IK acceptance tolerances 0.1 mm / 0.001 rad. No collision checking: it is opt-in
+    /// ([`SafetyEnvelope::with_collision`]) because the scripted expert's grasps already bring a finger
+    /// within 0.1 mm of the default 1 cm table margin, so a policy that grasps a little lower than the
+    /// expert would be refused, and the demo's closed-loop figures would change.
     fn default() -> Self {
         Self {
             joint_limits: SDK_JOINT_LIMITS,
@@ -142,12 +155,17 @@ impl Default for SafetyEnvelope {
             max_tcp_step_rad: 0.3,
             ik_position_tolerance_m: 1e-4,
             ik_orientation_tolerance_rad: 1e-3,
-            collision: CollisionSpec::piper_on_table().ok(),
+            collision: None,
         }
     }
 }
 
 impl SafetyEnvelope {
+    /// This envelope with collision checking by `spec` (e.g. [`CollisionSpec::piper_on_table`]).
+    pub fn with_collision(self, spec: CollisionSpec) -> Self {
+        Self { collision: Some(spec), ..self }
+    }
+
     /// Joint position limits.
     pub fn check_joints(&self, step: usize, q: &Joints) -> Result<(), SafetyViolation> {
         for (i, (v, l)) in q.iter().zip(&self.joint_limits).enumerate() {

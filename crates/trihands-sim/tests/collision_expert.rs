@@ -1,16 +1,18 @@
 //! The collision-aware envelope refuses none of the scripted expert's demonstrations (issue 16 item 4):
-//! every episode runs with the rig's envelope, which checks self-collision and the table on every
-//! joint-space segment, without a refusal, and each recorded segment passes the checker again on its own.
+//! every episode runs with the rig's envelope plus collision checking (self-collision and the table on
+//! every joint-space segment, opt-in) without a refusal, and each recorded segment passes the checker
+//! again on its own.
 
-use trihands_robot::collision::CollisionChecker;
+use trihands_robot::collision::{CollisionChecker, CollisionSpec};
 use trihands_sim::motion::MotionStyle;
 use trihands_sim::robot::{EpisodeConfig, RigConfig, RobotRig, ScriptedExpert, run_episode};
 use trihands_sim::task::{EnvSpec, Split, TaskKind};
 
 #[test]
 fn no_segment_of_the_experts_demonstrations_is_refused() {
-    let rig = RobotRig::new(&RigConfig::default()).expect("rig");
-    let spec = rig.envelope.collision.clone().expect("the rig's envelope checks collisions");
+    let mut rig = RobotRig::new(&RigConfig::default()).expect("rig");
+    let spec = CollisionSpec::piper_on_table().expect("spec");
+    rig.envelope = rig.envelope.clone().with_collision(spec.clone());
     let checker = CollisionChecker::new(&rig.model, &spec);
     let config = EpisodeConfig {
         max_steps: 600,

@@ -39,9 +39,9 @@ pub fn sample_allowed_collisions(
     let spec = CollisionSpec::new(bodies.to_vec(), Vec::new(), Scene::default(), *config)?;
     let margin = config.margin_m;
     let checker = CollisionChecker::new(model, &spec);
-    let touching = |frames: &[trihands_geometry::Pose; DOF + 1], i: usize, j: usize| {
+    let touching = |frames: &[trihands_geometry::Pose; DOF + 1], i: usize, j: usize| -> Result<bool> {
         let mut exact = 0;
-        checker.pair_distance(frames, i, Other::Body(j), margin, &mut exact) < margin
+        Ok(checker.pair_distance(frames, i, Other::Body(j), margin, &mut exact)? < margin)
     };
     let zero_length_link = |f: usize| {
         model.chain().joints().get(f + 1).is_some_and(|j| j.parent_from_joint.translation.vector.norm() < 1e-9)
@@ -55,7 +55,7 @@ pub fn sample_allowed_collisions(
         let frames = checker.link_frames(&q);
         for i in 0..n {
             for j in i + 1..n {
-                if touching(&frames, i, j) {
+                if touching(&frames, i, j)? {
                     if let Some(c) = counts.get_mut(i * n + j) {
                         *c += 1;
                     }
@@ -75,7 +75,7 @@ pub fn sample_allowed_collisions(
                 "adjacent"
             } else if samples > 0 && hits as f64 >= ALWAYS_FRACTION * samples as f64 {
                 "always"
-            } else if touching(&zero, i, j) {
+            } else if touching(&zero, i, j)? {
                 "default"
             } else {
                 continue;
