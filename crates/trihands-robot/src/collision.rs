@@ -5,7 +5,7 @@
 //! The committed URDFs reference STL collision meshes (`package://piper_description/meshes/*.STL`) that are
 //! not in this repository, so every link is one convex primitive **fitted to the upstream mesh**: for each
 //! of URDF B's `<collision>` meshes (agilexrobotics/Piper_ros_moveit, branch `ros-humble-moveit`, commit
-//! 819a27f, MIT), `collision/gen_piper_shapes.py` takes every vertex, in the link's own frame, and keeps
+//! 819a27f, MIT), `fixtures/robot/gen_piper_shapes.py` takes every vertex, in the link's own frame, and keeps
 //! the smaller of an enclosing capsule (fitted along the principal and frame axes) and the axis-aligned
 //! box of the vertices (rounded outwards to 1 µm). For all ten Piper meshes the box wins. Every vertex is
 //! inside its shape, so the shapes are conservative; the data (`collision/piper_shapes.json`) names the
