@@ -72,10 +72,10 @@ fn worst_random(checker: &CollisionChecker, arm: &ArmModel) -> Vec<(Joints, Join
     for _ in 0..2000 {
         let q0: Joints = std::array::from_fn(|k| limits[k].clamp(READY[k] + rng.random_range(-0.5..0.5)));
         let q1: Joints = std::array::from_fn(|k| limits[k].clamp(q0[k] + rng.random_range(-1.2..1.2)));
-        if let Ok(check) = checker.check_segment(0, &q0, &q1) {
-            if check.samples > worst.0 {
-                worst = (check.samples, (q0, q1));
-            }
+        if let Ok(check) = checker.check_segment(0, &q0, &q1)
+            && check.samples > worst.0
+        {
+            worst = (check.samples, (q0, q1));
         }
     }
     vec![worst.1]

@@ -59,7 +59,7 @@ use trihands_geometry::rotation::rotation_from_piper_euler;
 
 use crate::error::{Result, RobotError};
 use crate::kinematics::{ArmModel, DOF, JointKind, Joints};
-use crate::safety::SafetyViolation;
+use crate::safety::{CollisionRefusal, SafetyViolation};
 
 /// The Piper's link shapes (generated, see the module docs).
 pub const PIPER_SHAPES_JSON: &str = include_str!("collision/piper_shapes.json");
@@ -238,7 +238,7 @@ impl Scene {
                     }
                 }
                 ObstacleShape::Sphere { centre_m, radius_m } => {
-                    if !finite(&centre_m) || !(radius_m.is_finite() && radius_m > 0.0) {
+                    if !(finite(&centre_m) && radius_m.is_finite() && radius_m > 0.0) {
                         return bad("the sphere needs a finite centre and a positive radius");
                     }
                 }
@@ -774,8 +774,9 @@ impl CollisionChecker {
                     let r = pair_rate(*i, *o);
                     *when = if r > 0.0 { t + (d - cfg.margin_m) / r } else { f64::INFINITY };
                     let needs = if *when < 1.0 { moving_needs } else { cfg.margin_m };
-                    if !(d >= needs) {
-                        return Err(SafetyViolation::Collision {
+                    // A NaN distance is refused too.
+                    if !matches!(d.partial_cmp(&needs), Some(std::cmp::Ordering::Greater | std::cmp::Ordering::Equal)) {
+                        return Err(SafetyViolation::Collision(Box::new(CollisionRefusal {
                             step,
                             pair: self.name_pair(*i, *o),
                             t,
@@ -783,7 +784,7 @@ impl CollisionChecker {
                             distance_m: d,
                             required_m: needs,
                             margin_m: cfg.margin_m,
-                        });
+                        })));
                     }
                 }
                 next = next.min(*when);

@@ -84,26 +84,8 @@ pub enum SafetyViolation {
     /// The joint-space segment into this step brings two bodies of the arm, or a body and an obstacle,
     /// closer than the collision margin, or a moving pair within the margin plus the checker's tolerance
     /// ([`crate::collision`]).
-    #[error(
-        "step {step}: collision {pair} at t = {t:.3} of the segment (joints {joints_rad:.3?} rad): {distance_m:.4} m apart, {required_m:.4} m needed there (margin {margin_m} m)"
-    )]
-    Collision {
-        /// Step index.
-        step: usize,
-        /// What collides.
-        pair: CollisionPair,
-        /// The sample, as the fraction of the segment from the previous step's joints (0) to this step's (1).
-        t: f64,
-        /// Joints at the sample (rad).
-        joints_rad: Joints,
-        /// Distance between the shapes there (m).
-        distance_m: f64,
-        /// The clearance needed at that sample: the margin, plus the tolerance while the pair moves on
-        /// (m).
-        required_m: f64,
-        /// The margin (m).
-        margin_m: f64,
-    },
+    #[error("{0}")]
+    Collision(Box<CollisionRefusal>),
     /// parry could not measure a pair's distance on the segment into this step, so it is not proven free.
     #[error("step {step}: {error}")]
     CollisionQuery {
@@ -228,4 +210,27 @@ impl SafetyEnvelope {
 pub fn pose_is_finite(p: &Pose) -> bool {
     let t: Vector3<f64> = p.translation.vector;
     t.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite())
+}
+
+/// Where and how close a refused segment came to a collision ([`SafetyViolation::Collision`]; boxed, so that
+/// every `Result` carrying a [`SafetyViolation`] stays small).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "step {step}: collision {pair} at t = {t:.3} of the segment (joints {joints_rad:.3?} rad): {distance_m:.4} m apart, {required_m:.4} m needed there (margin {margin_m} m)"
+)]
+pub struct CollisionRefusal {
+    /// Step index.
+    pub step: usize,
+    /// What collides.
+    pub pair: CollisionPair,
+    /// The sample, as the fraction of the segment from the previous step's joints (0) to this step's (1).
+    pub t: f64,
+    /// Joints at the sample (rad).
+    pub joints_rad: Joints,
+    /// Distance between the shapes there (m).
+    pub distance_m: f64,
+    /// The clearance needed at that sample: the margin, plus the tolerance while the pair moves on (m).
+    pub required_m: f64,
+    /// The margin (m).
+    pub margin_m: f64,
 }

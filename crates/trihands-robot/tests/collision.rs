@@ -7,6 +7,7 @@ use trihands_robot::collision::{
     CollisionChecker, CollisionConfig, CollisionPair, CollisionSpec, Obstacle, ObstacleShape, Scene,
 };
 use trihands_robot::kinematics::{HOME, READY};
+use trihands_robot::safety::CollisionRefusal;
 use trihands_robot::{ArmModel, Joints, SafetyViolation, ZeroConvention};
 
 fn model() -> ArmModel {
@@ -37,7 +38,8 @@ fn checker(scene: Scene, config: CollisionConfig) -> CollisionChecker {
 
 fn refusal(c: &CollisionChecker, q0: &Joints, q1: &Joints) -> (CollisionPair, f64) {
     match c.check_segment(7, q0, q1) {
-        Err(SafetyViolation::Collision { step, pair, t, joints_rad, distance_m, required_m, margin_m }) => {
+        Err(SafetyViolation::Collision(r)) => {
+            let CollisionRefusal { step, pair, t, joints_rad, distance_m, required_m, margin_m } = *r;
             assert_eq!(step, 7);
             assert!((0.0..=1.0).contains(&t) && distance_m < required_m, "{t} {distance_m}");
             assert!(required_m == margin_m || required_m == margin_m + CollisionConfig::default().tolerance_m);
@@ -149,7 +151,7 @@ fn the_executor_refuses_a_chunk_that_moves_into_an_obstacle() {
         .with_collision(CollisionSpec::piper(scene, CollisionConfig::default()).expect("spec"));
     let err = plan(envelope).expect_err("into the cup");
     assert!(
-        matches!(&err, SafetyViolation::Collision { step: 0, pair: CollisionPair::Obstacle { obstacle, .. }, .. } if obstacle == "cup"),
+        matches!(&err, SafetyViolation::Collision(r) if r.step == 0 && matches!(&r.pair, CollisionPair::Obstacle { obstacle, .. } if obstacle == "cup")),
         "{err}"
     );
 }
@@ -197,7 +199,8 @@ fn verdict_agrees_with_dense_sampling(
                 proptest::prop_assert!(hit.is_none(), "accepted, but at t = {t}: {hit:?}");
             }
         }
-        Err(SafetyViolation::Collision { distance_m, required_m, .. }) => {
+        Err(SafetyViolation::Collision(r)) => {
+            let (distance_m, required_m) = (r.distance_m, r.required_m);
             proptest::prop_assert!(distance_m < required_m && required_m <= config.margin_m + config.tolerance_m);
         }
         Err(other) => proptest::prop_assert!(false, "unexpected refusal {other}"),

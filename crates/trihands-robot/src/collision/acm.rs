@@ -55,10 +55,10 @@ pub fn sample_allowed_collisions(
         let frames = checker.link_frames(&q);
         for i in 0..n {
             for j in i + 1..n {
-                if touching(&frames, i, j)? {
-                    if let Some(c) = counts.get_mut(i * n + j) {
-                        *c += 1;
-                    }
+                if touching(&frames, i, j)?
+                    && let Some(c) = counts.get_mut(i * n + j)
+                {
+                    *c += 1;
                 }
             }
         }
