@@ -111,6 +111,8 @@ enum Goal {
     RateAtLeast(f64),
     /// Mean time below this many milliseconds.
     TimeBelowMs(f64),
+    /// Throughput at least `factor` × another criterion benchmark's throughput (same unit).
+    RateTimesBench { bench: &'static str, factor: f64 },
 }
 
 /// The issues' speed targets: (issue, criterion id, goal).
@@ -147,6 +149,9 @@ const TARGETS: &[(u32, &str, Goal)] = &[
         Goal::FasterThan { reference: "policy/train_step_tiny/pytorch_best_ms", factor: 1.0 },
     ),
     (6, "policy/act_tiny", Goal::TimeBelowMs(50.0)),
+    // Streaming loader: 16 + 16 batches from a 1 M-frame 224² set at ≥ 2× the tiny step's rate (its peak
+    // memory, ≤ 4 GB, is printed by the bench itself).
+    (20, "policy/stream_loader_1m", Goal::RateTimesBench { bench: "policy/train_step_tiny", factor: 2.0 }),
 ];
 
 fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
@@ -177,6 +182,15 @@ fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
             Goal::RateAtLeast(bound) => {
                 let ours = rate.unwrap_or(0.0);
                 (format!("≥ {}/s", human(*bound)), Some(ours / bound), Some(ours >= *bound))
+            }
+            Goal::RateTimesBench { bench, factor } => {
+                match (rows.iter().find(|r| r.id == *bench).and_then(Row::per_second), rate) {
+                    (Some(theirs), Some(ours)) => {
+                        let ratio = ours / theirs;
+                        (format!("≥ {factor}× {bench} ({}/s)", human(theirs)), Some(ratio), Some(ratio >= *factor))
+                    }
+                    _ => (format!("≥ {factor}× {bench} (not measured)"), None, None),
+                }
             }
             Goal::TimeBelowMs(bound) => {
                 let ms = row.mean_ns / 1e6;

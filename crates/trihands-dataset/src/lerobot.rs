@@ -382,20 +382,34 @@ pub fn format_template(template: &str, values: &[(&str, &str)], ints: &[(&str, i
 }
 
 fn read_batches(path: &Path) -> Result<(Vec<RecordBatch>, usize)> {
-    let file = File::open(path).map_err(io_err(path))?;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(parquet_err(path))?
-        .with_batch_size(8192)
-        .build()
-        .map_err(parquet_err(path))?;
     let mut batches = Vec::new();
     let mut rows = 0;
-    for b in reader {
+    for b in batch_reader(path, &[])? {
         let b = b.map_err(arrow_err(path))?;
         rows += b.num_rows();
         batches.push(b);
     }
     Ok((batches, rows))
+}
+
+/// The record batches of a parquet file, read as they are consumed, without the top-level columns named
+/// in `skip` (never read from disk: a training set's image bytes stay in the file).
+fn batch_reader(path: &Path, skip: &[&str]) -> Result<parquet::arrow::arrow_reader::ParquetRecordBatchReader> {
+    let file = File::open(path).map_err(io_err(path))?;
+    let mut builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet_err(path))?;
+    if !skip.is_empty() {
+        let keep: Vec<usize> = builder
+            .schema()
+            .fields()
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| !skip.contains(&f.name().as_str()))
+            .map(|(i, _)| i)
+            .collect();
+        let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), keep);
+        builder = builder.with_projection(mask);
+    }
+    builder.with_batch_size(8192).build().map_err(parquet_err(path))
 }
 
 fn column<'a>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a ArrayRef> {
@@ -688,15 +702,32 @@ impl Validator {
     }
 }
 
+/// What [`read_data_file`] loads besides the default columns.
+#[derive(Clone, Copy)]
+struct DataPlan {
+    /// Read `image` features (false: leave them in the file, for [`crate::lazy`]).
+    images: bool,
+    /// Frames of the whole dataset (`info.json`): columns are reserved to this size up front, so a large
+    /// dataset does not briefly hold a doubled vector while it grows.
+    total_frames: usize,
+}
+
 fn read_data_file(
     path: &Path,
     features: &[(String, FeatureInfo)],
     frames: &mut Frames,
     validator: &mut Validator,
+    plan: DataPlan,
 ) -> Result<()> {
-    let (batches, _) = read_batches(path)?;
+    let skip: Vec<&str> = if plan.images {
+        Vec::new()
+    } else {
+        features.iter().filter(|(_, f)| f.dtype == "image").map(|(k, _)| k.as_str()).collect()
+    };
+    // Batch by batch: only one batch of arrow data exists beside the growing columns.
     let mut row0 = 0;
-    for batch in &batches {
+    for batch in batch_reader(path, &skip)? {
+        let batch = &batch.map_err(arrow_err(path))?;
         let ts = float_scalar(batch, "timestamp", path, row0)?;
         let frame = int_scalar(batch, "frame_index", path, row0)?;
         let ep = int_scalar(batch, "episode_index", path, row0)?;
@@ -714,14 +745,24 @@ fn read_data_file(
             if DEFAULT_COLUMNS.contains(&name.as_str()) {
                 continue;
             }
-            let Some(plan) = plan_for(f) else { continue };
+            let Some(kind) = plan_for(f) else { continue };
+            if skip.contains(&name.as_str()) {
+                continue;
+            }
             let array = column(batch, name, path)?;
-            let entry = frames.columns.entry(name.clone()).or_insert_with(|| match plan {
-                Plan::F32(dim) => Column::F32 { dim, values: Vec::new() },
-                Plan::F64(dim) => Column::F64 { dim, values: Vec::new() },
-                Plan::I64(dim) => Column::I64 { dim, values: Vec::new() },
-                Plan::Bool(dim) => Column::Bool { dim, values: Vec::new() },
-                Plan::Image => Column::Image(Vec::new()),
+            let n = plan.total_frames;
+            // `info.json` is not trusted: a reservation that cannot be made is skipped (the vector grows).
+            fn reserved<T>(n: usize) -> Vec<T> {
+                let mut v = Vec::new();
+                let _ = v.try_reserve_exact(n);
+                v
+            }
+            let entry = frames.columns.entry(name.clone()).or_insert_with(|| match kind {
+                Plan::F32(dim) => Column::F32 { dim, values: reserved(n.saturating_mul(dim)) },
+                Plan::F64(dim) => Column::F64 { dim, values: reserved(n.saturating_mul(dim)) },
+                Plan::I64(dim) => Column::I64 { dim, values: reserved(n.saturating_mul(dim)) },
+                Plan::Bool(dim) => Column::Bool { dim, values: reserved(n.saturating_mul(dim)) },
+                Plan::Image => Column::Image(reserved(n)),
             });
             match entry {
                 Column::F32 { dim, values } => read_numeric(array, *dim, Sink::F32(values), path, name, row0)?,
@@ -932,13 +973,27 @@ impl LeRobotDataset {
         let info_path = root.join("meta/info.json");
         let info = parse_info(&info_path)?;
         match info.codebase_version.as_str() {
-            "v3.0" => Self::open_v30(root, info),
+            "v3.0" => Self::open_v30(root, info, true).map(|(ds, _)| ds),
             "v2.1" | "v2.0" => Self::open_v21(root, info),
             other => Err(DatasetError::Unsupported { path: info_path, message: format!("codebase_version {other:?}") }),
         }
     }
 
-    fn open_v30(root: &Path, info: Info) -> Result<Self> {
+    /// A v3.0 dataset without its `image` columns (they stay in the data files), and the data files in
+    /// row order (for [`crate::lazy`]). Not verified against a checksum manifest.
+    pub(crate) fn open_v30_without_images(root: &Path) -> Result<(Self, Vec<PathBuf>)> {
+        let info_path = root.join("meta/info.json");
+        let info = parse_info(&info_path)?;
+        if info.codebase_version != "v3.0" {
+            return Err(DatasetError::Unsupported {
+                path: info_path,
+                message: format!("codebase_version {:?} (reading images on demand needs v3.0)", info.codebase_version),
+            });
+        }
+        Self::open_v30(root, info, false)
+    }
+
+    fn open_v30(root: &Path, info: Info, images: bool) -> Result<(Self, Vec<PathBuf>)> {
         let tasks = read_tasks_v30(&root.join("meta/tasks.parquet"))?;
         let eps = read_episodes_v30(root, &info)?;
         let mut files: Vec<(i64, i64)> = Vec::new();
@@ -950,13 +1005,17 @@ impl LeRobotDataset {
         let mut frames = Frames::default();
         let mut validator =
             Validator { next_episode: 0, current_episode: None, last_timestamp: 0.0, last_frame: 0, last_index: None };
+        let plan = DataPlan { images, total_frames: info.total_frames };
+        let mut paths = Vec::new();
         for (c, f) in files {
             let rel = format_template(&info.data_path, &[], &[("chunk_index", c), ("file_index", f)]);
-            read_data_file(&root.join(rel), &info.features, &mut frames, &mut validator)?;
+            let path = root.join(rel);
+            read_data_file(&path, &info.features, &mut frames, &mut validator, plan)?;
+            paths.push(path);
         }
         let episodes: Vec<EpisodeMeta> = eps.into_iter().map(|e| e.meta).collect();
         check_against_meta(root, &info, &tasks, &episodes, &frames)?;
-        Ok(Self { root: root.into(), version: Version::V30, info, tasks, episodes, frames })
+        Ok((Self { root: root.into(), version: Version::V30, info, tasks, episodes, frames }, paths))
     }
 
     fn open_v21(root: &Path, info: Info) -> Result<Self> {
@@ -1007,7 +1066,8 @@ impl LeRobotDataset {
         for e in &episodes {
             let chunk = e.index / info.chunks_size as i64;
             let rel = format_template(&info.data_path, &[], &[("episode_chunk", chunk), ("episode_index", e.index)]);
-            read_data_file(&root.join(rel), &info.features, &mut frames, &mut validator)?;
+            let plan = DataPlan { images: true, total_frames: info.total_frames };
+            read_data_file(&root.join(rel), &info.features, &mut frames, &mut validator, plan)?;
         }
         check_against_meta(root, &info, &tasks, &episodes, &frames)?;
         Ok(Self { root: root.into(), version: Version::V21, info, tasks, episodes, frames })
@@ -1253,23 +1313,43 @@ fn write_parquet(path: &Path, schema: Arc<Schema>, batches: &[RecordBatch]) -> R
     Ok(())
 }
 
-fn write_data_parquet(ds: &LeRobotDataset, path: &Path) -> Result<()> {
-    let mut batches = Vec::new();
-    let mut schema: Option<Arc<Schema>> = None;
+/// Supplies the cells of `image` features that a dataset does not hold in memory (feature key, global
+/// row): [`write_v30_with_images`] asks for them one episode at a time.
+pub type ImageFetch<'a> = &'a dyn Fn(&str, usize) -> Result<ImageCell>;
+
+fn write_data_parquet(ds: &LeRobotDataset, path: &Path, fetch: Option<ImageFetch<'_>>) -> Result<()> {
     let keys: Vec<&String> = ds
         .info
         .features
         .iter()
+        .filter(|(k, f)| {
+            !DEFAULT_COLUMNS.contains(&k.as_str())
+                && (ds.frames.columns.contains_key(k) || (fetch.is_some() && f.dtype == "image"))
+        })
         .map(|(k, _)| k)
-        .filter(|k| !DEFAULT_COLUMNS.contains(&k.as_str()) && ds.frames.columns.contains_key(*k))
         .collect();
+    if ds.episodes.is_empty() {
+        return Err(DatasetError::InvalidInput("dataset has no episodes".into()));
+    }
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    }
+    // One row group per episode, written as it is built: only one episode's arrays exist at a time.
+    let mut writer: Option<(ArrowWriter<File>, Arc<Schema>)> = None;
     for e in &ds.episodes {
         let (from, to) = (e.from, e.to);
         let mut fields = Vec::new();
         let mut arrays: Vec<ArrayRef> = Vec::new();
         for k in &keys {
-            let Some(col) = ds.frames.columns.get(*k) else { continue };
-            let (dt, arr) = slice_column(col, from, to)?;
+            let (dt, arr) = match (ds.frames.columns.get(*k), fetch) {
+                (Some(col), _) => slice_column(col, from, to)?,
+                (None, Some(fetch)) => {
+                    let cells = (from..to).map(|row| fetch(k, row)).collect::<Result<Vec<_>>>()?;
+                    let n = cells.len();
+                    slice_column(&Column::Image(cells), 0, n)?
+                }
+                (None, None) => continue,
+            };
             fields.push(Field::new(k.as_str(), dt, true));
             arrays.push(arr);
         }
@@ -1285,11 +1365,24 @@ fn write_data_parquet(ds: &LeRobotDataset, path: &Path) -> Result<()> {
             fields.push(Field::new(name, DataType::Int64, true));
             arrays.push(sl(v));
         }
-        let s = schema.get_or_insert_with(|| Arc::new(Schema::new(fields))).clone();
-        batches.push(RecordBatch::try_new(s, arrays).map_err(arrow_err(path))?);
+        let (w, schema) = match writer.as_mut() {
+            Some(w) => w,
+            None => {
+                let file = File::create(path).map_err(io_err(path))?;
+                let props = WriterProperties::builder().set_compression(Compression::SNAPPY).build();
+                let schema = Arc::new(Schema::new(fields));
+                let w = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(parquet_err(path))?;
+                writer.insert((w, schema))
+            }
+        };
+        let batch = RecordBatch::try_new(schema.clone(), arrays).map_err(arrow_err(path))?;
+        w.write(&batch).map_err(parquet_err(path))?;
+        w.flush().map_err(parquet_err(path))?;
     }
-    let schema = schema.ok_or_else(|| DatasetError::InvalidInput("dataset has no episodes".into()))?;
-    write_parquet(path, schema, &batches)
+    if let Some((w, _)) = writer {
+        w.close().map_err(parquet_err(path))?;
+    }
+    Ok(())
 }
 
 fn write_tasks_parquet(tasks: &[String], path: &Path) -> Result<()> {
@@ -1406,8 +1499,8 @@ fn info_json(ds: &LeRobotDataset) -> Value {
     })
 }
 
-fn write_tree(ds: &LeRobotDataset, dir: &Path, extra: &[(&str, Vec<u8>)]) -> Result<()> {
-    write_data_parquet(ds, &dir.join("data/chunk-000/file-000.parquet"))?;
+fn write_tree(ds: &LeRobotDataset, dir: &Path, extra: &[(&str, Vec<u8>)], fetch: Option<ImageFetch<'_>>) -> Result<()> {
+    write_data_parquet(ds, &dir.join("data/chunk-000/file-000.parquet"), fetch)?;
     write_episodes_parquet(ds, &dir.join("meta/episodes/chunk-000/file-000.parquet"))?;
     write_tasks_parquet(&ds.tasks, &dir.join("meta/tasks.parquet"))?;
     let info = serde_json::to_string_pretty(&info_json(ds)).map_err(|e| DatasetError::InvalidInput(e.to_string()))?;
@@ -1433,6 +1526,27 @@ fn write_tree(ds: &LeRobotDataset, dir: &Path, extra: &[(&str, Vec<u8>)]) -> Res
 /// of every file goes into `meta/trihands_checksums.json`, written last ([`crate::integrity`]). A second
 /// writer to the same `out` while this one runs gets an error ([`trihands_geometry::output::OutputLock`]).
 pub fn write_v30(ds: &LeRobotDataset, out: &Path, extra: &[(&str, Vec<u8>)]) -> Result<()> {
+    write_v30_inner(ds, out, extra, None)
+}
+
+/// [`write_v30`] for a dataset too large to hold its images: every `image` feature of `ds.info.features`
+/// that `ds.frames.columns` lacks is written from `fetch` (asked one episode at a time, so only one
+/// episode's cells are in memory). Everything else is as [`write_v30`].
+pub fn write_v30_with_images(
+    ds: &LeRobotDataset,
+    out: &Path,
+    extra: &[(&str, Vec<u8>)],
+    fetch: ImageFetch<'_>,
+) -> Result<()> {
+    write_v30_inner(ds, out, extra, Some(fetch))
+}
+
+fn write_v30_inner(
+    ds: &LeRobotDataset,
+    out: &Path,
+    extra: &[(&str, Vec<u8>)],
+    fetch: Option<ImageFetch<'_>>,
+) -> Result<()> {
     // One writer at a time per output; a concurrent one gets an error naming the holder.
     let _lock = trihands_geometry::output::OutputLock::acquire(out, "write").map_err(io_err(out))?;
     if out.exists() {
@@ -1456,7 +1570,7 @@ pub fn write_v30(ds: &LeRobotDataset, out: &Path, extra: &[(&str, Vec<u8>)]) -> 
     }
     let tmp = crate::io_util::temp_sibling(out)?;
     std::fs::create_dir_all(&tmp).map_err(io_err(&tmp))?;
-    let result = write_tree(ds, &tmp, extra)
+    let result = write_tree(ds, &tmp, extra, fetch)
         .and_then(|()| crate::integrity::write_manifest(&tmp).map(drop))
         .and_then(|()| std::fs::rename(&tmp, out).map_err(io_err(out)));
     if result.is_err() {

@@ -23,6 +23,8 @@
 //!   v3.0 atomically (temp directory + rename) in the shape lerobot 0.4.4 loads.
 //! * [`video`]: LeRobot `video` features located by lerobot's timestamp rule and decoded to RGB8 with FFmpeg
 //!   (crate feature `video`; without it the decoders return a typed `Unsupported` error).
+//! * [`lazy`]: training sets opened without their images (parquet projection), image cells read on demand
+//!   by row (one selective read per row group), for the streaming loader.
 //! * [`trainset`]: the training-set columns both embodiments share (`action.chunk` flattened `H·D`), plus
 //!   `meta/trihands.json` and `meta/trihands_stats.json`.
 //! * [`image`]: decode → optional undistortion → square crop → resize (224) → seeded colour jitter.
@@ -36,6 +38,7 @@ pub mod error;
 pub mod image;
 pub mod integrity;
 pub mod io_util;
+pub mod lazy;
 pub mod lerobot;
 pub mod plot;
 pub mod sampler;

@@ -265,6 +265,26 @@ impl TrainSet {
         // Every file, `meta/trihands*.json` included, against `meta/trihands_checksums.json` (required).
         crate::integrity::require_verified(root)?;
         let dataset = LeRobotDataset::open_unverified(root)?;
+        Self::from_opened(root, dataset)
+    }
+
+    /// [`Self::write`] for a set too large to hold its images: the `image` features of
+    /// `self.dataset.info.features` that `self.dataset.frames.columns` lacks come from `fetch` (feature key,
+    /// row), one episode at a time ([`crate::lerobot::write_v30_with_images`]).
+    pub fn write_with_images(&self, out: &Path, fetch: crate::lerobot::ImageFetch<'_>) -> Result<()> {
+        let meta = serde_json::to_vec_pretty(&self.meta).map_err(|e| DatasetError::InvalidInput(e.to_string()))?;
+        let stats = self.stats.to_json()?.into_bytes();
+        crate::lerobot::write_v30_with_images(
+            &self.dataset,
+            out,
+            &[("meta/trihands.json", meta), ("meta/trihands_stats.json", stats)],
+            fetch,
+        )
+    }
+
+    /// The training set around an already opened (and verified) dataset: reads and checks the trihands
+    /// metadata and stats.
+    pub(crate) fn from_opened(root: &Path, dataset: LeRobotDataset) -> Result<Self> {
         let meta_path = root.join("meta/trihands.json");
         let text = std::fs::read_to_string(&meta_path).map_err(crate::error::io_err(&meta_path))?;
         let meta: TrainSetMeta = serde_json::from_str(&text).map_err(|e| DatasetError::Json {

@@ -77,7 +77,7 @@ fn image_cells<'a>(set: &'a TrainSet, key: &str) -> Result<&'a [trihands_dataset
     }
 }
 
-fn decode_chw(bytes: &[u8], name: &str, size: usize, out: &mut Vec<u8>) -> Result<()> {
+pub(crate) fn decode_chw(bytes: &[u8], name: &str, size: usize, out: &mut Vec<u8>) -> Result<()> {
     let img = trihands_dataset::image::decode_image(bytes, name)?;
     if img.width() as usize != size || img.height() as usize != size {
         return Err(PolicyError::Shape(format!(
@@ -108,6 +108,145 @@ pub fn proprio_vector(normalizer: &Normalizer, state: &[f64], gripper_fraction: 
     v.into_iter().map(|x| x as f32).collect()
 }
 
+/// Checks that `set`'s actions fit `config`'s `embodiment` dims and horizon; returns the action dimension.
+pub(crate) fn check_set_dims(set: &TrainSet, embodiment: Embodiment, config: &PolicyConfig) -> Result<usize> {
+    let dims = config.dims(embodiment);
+    let space_dim = set.meta.config.space.dim();
+    let horizon = set.meta.config.chunk.horizon;
+    if dims.action_dim != space_dim || dims.proprio_dim != space_dim || horizon != config.horizon {
+        return Err(PolicyError::Config(format!(
+            "training set has {space_dim}-D actions over {horizon} steps; the {} policy wants {}-D actions, {}-D proprio, {} steps",
+            embodiment.name(),
+            dims.action_dim,
+            dims.proprio_dim,
+            config.horizon
+        )));
+    }
+    Ok(space_dim)
+}
+
+/// The set's `action` normaliser.
+pub(crate) fn set_normalizer(set: &TrainSet) -> Result<Normalizer> {
+    set.stats
+        .features
+        .get(keys::ACTION)
+        .cloned()
+        .ok_or_else(|| PolicyError::Config("training set stats have no `action` normaliser".into()))
+}
+
+/// The gripper-fraction column the source names, if any.
+pub(crate) fn gripper_column<'a>(set: &'a TrainSet, source: &SourceConfig) -> Result<Option<&'a [f32]>> {
+    match source.gripper_key.as_deref() {
+        Some(k) => match set.dataset.frames.columns.get(k) {
+            Some(Column::F32 { dim: 1, values }) => Ok(Some(values.as_slice())),
+            _ => Err(PolicyError::Config(format!("training set has no one-value float column `{k}`"))),
+        },
+        None => Ok(None),
+    }
+}
+
+/// Training-set row `i` as the policy is trained on it: normalised actions (`H·D`, relative positions
+/// where the source asks for them), appended to `actions`; padding flags (1 = real step) to `pad`; and
+/// the normalised proprioception to `proprio`. Both loaders call this, so their batches agree bit for bit.
+pub(crate) fn push_targets(
+    set: &TrainSet,
+    i: usize,
+    normalizer: &Normalizer,
+    gripper: Option<&[f32]>,
+    source: &SourceConfig,
+    out: (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
+) -> Result<()> {
+    let (actions, pads, proprios) = out;
+    let space_dim = set.meta.config.space.dim();
+    let (chunk, pad) = set.chunk(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no chunk")))?;
+    let state = set
+        .dataset
+        .row_f64(keys::STATE, i)
+        .ok_or_else(|| PolicyError::Shape(format!("sample {i}: no `{}`", keys::STATE)))?;
+    let fraction = gripper.and_then(|g| g.get(i)).map(|&f| f64::from(f));
+    let proprio = proprio_vector(normalizer, &state, fraction);
+    for (step, &p) in chunk.chunks_exact(space_dim).zip(pad) {
+        let mut v: Vec<f64> = step.iter().map(|&x| f64::from(x)).collect();
+        normalizer.normalize(&mut v);
+        if source.relative_positions {
+            for (a, s) in v.iter_mut().zip(&proprio).take(3) {
+                *a -= f64::from(*s);
+            }
+        }
+        actions.extend(v.iter().map(|&x| x as f32));
+        pads.push(if p { 0.0 } else { 1.0 });
+    }
+    proprios.extend(proprio);
+    Ok(())
+}
+
+/// One sample's parts, borrowed, for [`assemble_batch`].
+pub(crate) struct SampleParts<'a> {
+    /// Ego image, CHW bytes.
+    pub ego: &'a [u8],
+    /// Wrist image, CHW bytes.
+    pub wrist: Option<&'a [u8]>,
+    /// `H·D` normalised actions.
+    pub actions: &'a [f32],
+    /// `H` padding flags.
+    pub pad: &'a [f32],
+    /// Normalised proprioception.
+    pub proprio: &'a [f32],
+}
+
+/// A minibatch from samples (images scaled to `[0, 1]` as `byte / 255`); `wrist` says whether the batch
+/// carries a wrist camera (of side `ws`).
+pub(crate) fn assemble_batch(
+    embodiment: Embodiment,
+    (s, ws): (usize, usize),
+    wrist: bool,
+    samples: &[SampleParts<'_>],
+) -> Result<TrainBatch> {
+    let b = samples.len();
+    let mut ego = Vec::with_capacity(b * 3 * s * s);
+    let mut wrist_data = wrist.then(|| Vec::with_capacity(b * 3 * ws * ws));
+    let (mut proprio, mut actions, mut pad) = (Vec::new(), Vec::new(), Vec::new());
+    for p in samples {
+        ego.extend(p.ego.iter().map(|&v| f32::from(v) / 255.0));
+        if let Some(out) = wrist_data.as_mut() {
+            let src = p.wrist.ok_or_else(|| PolicyError::Shape("sample without its wrist image".into()))?;
+            out.extend(src.iter().map(|&v| f32::from(v) / 255.0));
+        }
+        proprio.extend_from_slice(p.proprio);
+        actions.extend_from_slice(p.actions);
+        pad.extend_from_slice(p.pad);
+    }
+    let wrist = wrist_data.map(|data| ImageBatch { data, batch: b, channels: 3, size: ws });
+    Ok(TrainBatch {
+        obs: Observation {
+            ego: ImageBatch { data: ego, batch: b, channels: 3, size: s },
+            wrist_valid: if wrist.is_some() { vec![true; b] } else { Vec::new() },
+            wrist,
+            proprio,
+            embodiment,
+        },
+        actions,
+        pad,
+    })
+}
+
+/// What a uniform draw of one minibatch takes from the step's RNG: `batch` sample indices in `0..len`,
+/// then (with augmentation) the images' seed. Both loaders draw through this, in this order.
+pub(crate) fn draw_batch(rng: &mut ChaCha8Rng, len: usize, batch: usize, augment: bool) -> (Vec<usize>, Option<u64>) {
+    let indices: Vec<usize> = (0..batch).map(|_| rng.random_range(0..len)).collect();
+    let seed = augment.then(|| rng.random::<u64>());
+    (indices, seed)
+}
+
+/// Augments a drawn minibatch's images with `seed` (the wrist camera with `seed ^ WRIST_SEED`).
+pub(crate) fn augment_batch(batch: &mut TrainBatch, augment: &Augment, seed: u64) -> Result<()> {
+    augment_images(&mut batch.obs.ego, augment, seed)?;
+    if let Some(w) = batch.obs.wrist.as_mut() {
+        augment_images(w, augment, seed ^ WRIST_SEED)?;
+    }
+    Ok(())
+}
+
 impl EmbodimentData {
     /// Decodes `set` for `embodiment` under `config`.
     pub fn from_trainset(
@@ -116,33 +255,12 @@ impl EmbodimentData {
         source: &SourceConfig,
         config: &PolicyConfig,
     ) -> Result<Self> {
-        let dims = config.dims(embodiment);
-        let space_dim = set.meta.config.space.dim();
+        let space_dim = check_set_dims(set, embodiment, config)?;
         let horizon = set.meta.config.chunk.horizon;
-        if dims.action_dim != space_dim || dims.proprio_dim != space_dim || horizon != config.horizon {
-            return Err(PolicyError::Config(format!(
-                "training set has {space_dim}-D actions over {horizon} steps; the {} policy wants {}-D actions, {}-D proprio, {} steps",
-                embodiment.name(),
-                dims.action_dim,
-                dims.proprio_dim,
-                config.horizon
-            )));
-        }
-        let normalizer = set
-            .stats
-            .features
-            .get(keys::ACTION)
-            .cloned()
-            .ok_or_else(|| PolicyError::Config("training set stats have no `action` normaliser".into()))?;
+        let normalizer = set_normalizer(set)?;
         let ego_cells = image_cells(set, &source.ego_key)?;
         let wrist_cells = source.wrist_key.as_deref().map(|k| image_cells(set, k)).transpose()?;
-        let gripper = match source.gripper_key.as_deref() {
-            Some(k) => match set.dataset.frames.columns.get(k) {
-                Some(Column::F32 { dim: 1, values }) => Some(values.as_slice()),
-                _ => return Err(PolicyError::Config(format!("training set has no one-value float column `{k}`"))),
-            },
-            None => None,
-        };
+        let gripper = gripper_column(set, source)?;
         let (s, ws) = (config.vision.image_size, config.wrist_image_size);
         let mut data = Self {
             embodiment,
@@ -165,27 +283,14 @@ impl EmbodimentData {
         let filter = set.sample_filter_with(&data.normalizer)?;
         data.dropped = filter.dropped.len();
         for &i in &filter.kept {
-            let (chunk, pad) = set.chunk(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no chunk")))?;
-            let steps: Vec<Vec<f64>> =
-                chunk.chunks_exact(space_dim).map(|s| s.iter().map(|&v| f64::from(v)).collect()).collect();
-            let state = set
-                .dataset
-                .row_f64(keys::STATE, i)
-                .ok_or_else(|| PolicyError::Shape(format!("sample {i}: no `{}`", keys::STATE)))?;
-            let fraction = gripper.and_then(|g| g.get(i)).map(|&f| f64::from(f));
-            let proprio = proprio_vector(&data.normalizer, &state, fraction);
-            for (step, &p) in steps.iter().zip(pad) {
-                let mut v = step.clone();
-                data.normalizer.normalize(&mut v);
-                if source.relative_positions {
-                    for (a, s) in v.iter_mut().zip(&proprio).take(3) {
-                        *a -= f64::from(*s);
-                    }
-                }
-                data.actions.extend(v.iter().map(|&x| x as f32));
-                data.pad.push(if p { 0.0 } else { 1.0 });
-            }
-            data.proprio.extend(proprio);
+            push_targets(
+                set,
+                i,
+                &data.normalizer,
+                gripper,
+                source,
+                (&mut data.actions, &mut data.pad, &mut data.proprio),
+            )?;
             let cell = ego_cells.get(i).ok_or_else(|| PolicyError::Shape(format!("sample {i}: no ego image")))?;
             decode_chw(&cell.bytes, &format!("{} row {i}", source.ego_key), s, &mut data.ego)?;
             if let (Some(cells), Some(buf)) = (wrist_cells, data.wrist.as_mut()) {
@@ -269,39 +374,23 @@ impl EmbodimentData {
 
     /// A minibatch of the samples `indices`.
     pub fn batch(&self, indices: &[usize]) -> Result<TrainBatch> {
-        let b = indices.len();
         let (s, ws) = (self.image_size, self.wrist_size);
         let (img, wimg) = (3 * s * s, 3 * ws * ws);
-        let mut ego = Vec::with_capacity(b * img);
-        let mut wrist = self.wrist.as_ref().map(|_| Vec::with_capacity(b * wimg));
-        let mut proprio = Vec::with_capacity(b * self.proprio_dim);
         let hd = self.horizon * self.action_dim;
-        let mut actions = Vec::with_capacity(b * hd);
-        let mut pad = Vec::with_capacity(b * self.horizon);
+        let mut parts = Vec::with_capacity(indices.len());
         for &i in indices {
             if i >= self.len {
                 return Err(PolicyError::Shape(format!("sample {i} of {}", self.len)));
             }
-            ego.extend(self.ego[i * img..(i + 1) * img].iter().map(|&v| f32::from(v) / 255.0));
-            if let (Some(out), Some(src)) = (wrist.as_mut(), self.wrist.as_ref()) {
-                out.extend(src[i * wimg..(i + 1) * wimg].iter().map(|&v| f32::from(v) / 255.0));
-            }
-            proprio.extend_from_slice(&self.proprio[i * self.proprio_dim..(i + 1) * self.proprio_dim]);
-            actions.extend_from_slice(&self.actions[i * hd..(i + 1) * hd]);
-            pad.extend_from_slice(&self.pad[i * self.horizon..(i + 1) * self.horizon]);
+            parts.push(SampleParts {
+                ego: &self.ego[i * img..(i + 1) * img],
+                wrist: self.wrist.as_ref().map(|w| &w[i * wimg..(i + 1) * wimg]),
+                actions: &self.actions[i * hd..(i + 1) * hd],
+                pad: &self.pad[i * self.horizon..(i + 1) * self.horizon],
+                proprio: &self.proprio[i * self.proprio_dim..(i + 1) * self.proprio_dim],
+            });
         }
-        let wrist = wrist.map(|data| ImageBatch { data, batch: b, channels: 3, size: ws });
-        Ok(TrainBatch {
-            obs: Observation {
-                ego: ImageBatch { data: ego, batch: b, channels: 3, size: s },
-                wrist_valid: if wrist.is_some() { vec![true; b] } else { Vec::new() },
-                wrist,
-                proprio,
-                embodiment: self.embodiment,
-            },
-            actions,
-            pad,
-        })
+        assemble_batch(self.embodiment, (s, ws), self.wrist.is_some(), &parts)
     }
 }
 
@@ -358,14 +447,10 @@ impl DataSource for TrainSetSource {
                 self.human.as_ref().ok_or_else(|| PolicyError::Config("no human data to sample".into()))?
             }
         };
-        let indices: Vec<usize> = (0..batch).map(|_| rng.random_range(0..data.len)).collect();
+        let (indices, seed) = draw_batch(rng, data.len, batch, self.augment.is_some());
         let mut out = data.batch(&indices)?;
-        if let Some(augment) = &self.augment {
-            let seed: u64 = rng.random();
-            augment_images(&mut out.obs.ego, augment, seed)?;
-            if let Some(w) = out.obs.wrist.as_mut() {
-                augment_images(w, augment, seed ^ WRIST_SEED)?;
-            }
+        if let (Some(augment), Some(seed)) = (&self.augment, seed) {
+            augment_batch(&mut out, augment, seed)?;
         }
         Ok(out)
     }

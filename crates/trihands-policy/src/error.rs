@@ -64,6 +64,18 @@ pub enum PolicyError {
         /// SHA-256 (hex) of the file now.
         found: String,
     },
+    /// A weights file whose tensor does not have the shape the model expects (or lacks the tensor).
+    #[error("{path}: tensor `{tensor}` is {found}, the model's is {expected:?}")]
+    WeightShape {
+        /// The weights file.
+        path: PathBuf,
+        /// The tensor's name in the file.
+        tensor: String,
+        /// The model's shape.
+        expected: Vec<usize>,
+        /// What the file holds (`[..]` shape, or `missing`).
+        found: String,
+    },
     /// A device name that this build does not know (or whose backend feature is off).
     #[error(
         "unknown or unavailable device `{0}` (known: flex, ndarray [feature ndarray], wgpu [feature wgpu], cuda[:N] [feature cuda])"

@@ -67,6 +67,7 @@ pub mod layers;
 pub mod model;
 pub mod policy;
 pub mod siglip;
+pub mod stream;
 pub mod synthetic;
 pub mod train;
 
@@ -76,4 +77,4 @@ pub use burn;
 pub use config::{Embodiment, PolicyConfig, Variant};
 pub use error::{PolicyError, Result};
 pub use policy::{ActionChunk, Policy};
-pub use train::{DataSource, TrainConfig, Trainer};
+pub use train::{DataSource, StepPlan, TrainConfig, Trainer};

@@ -73,6 +73,12 @@ pub struct TrainConfig {
     /// inference use ([`crate::ema`]); 0 (the default) keeps no average and evaluates the trained weights.
     #[serde(default)]
     pub ema_decay: f64,
+    /// An HF SigLIP `model.safetensors` whose weights [`Trainer::new`] loads into the vision tower before
+    /// the first step ([`crate::import::init_vision_tower`]: every tower tensor must be in the file with
+    /// the tower's shape). Only a fresh trainer imports it: [`Trainer::resume`] continues from the
+    /// checkpoint's weights and never reads the file again. `None` (the default): random initialisation.
+    #[serde(default)]
+    pub init_vision: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -92,6 +98,7 @@ impl Default for TrainConfig {
             cotrain: true,
             human_weight: 1.0,
             ema_decay: 0.0,
+            init_vision: None,
         }
     }
 }
@@ -130,11 +137,35 @@ impl TrainConfig {
     }
 }
 
-/// Where a trainer gets its minibatches (implemented by the synthetic task and, later, by the
-/// dataset glue).
+/// Where a trainer gets its minibatches: the synthetic task, the in-memory training sets
+/// ([`crate::data::TrainSetSource`]) or the streaming loader ([`crate::stream::StreamingSource`]).
 pub trait DataSource {
     /// Draws a minibatch of `batch` samples of `embodiment` using `rng` only.
     fn sample(&mut self, embodiment: Embodiment, batch: usize, rng: &mut ChaCha8Rng) -> Result<TrainBatch>;
+
+    /// Called by [`Trainer::step`] before it draws step `plan.step`'s minibatches, so that a prefetching
+    /// source can prepare the coming steps (their draws are a function of the plan alone, see
+    /// [`step_rng`]). What [`DataSource::sample`] returns must not depend on it. Default: nothing.
+    fn begin_step(&mut self, plan: &StepPlan) -> Result<()> {
+        let _ = plan;
+        Ok(())
+    }
+}
+
+/// What a training step is about to draw ([`DataSource::begin_step`]): the robot minibatch, then the
+/// human one when `cotrain`, both of `batch_size` samples, from `step_rng(seed, step)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StepPlan {
+    /// Master seed.
+    pub seed: u64,
+    /// The step (0-based).
+    pub step: usize,
+    /// Samples per embodiment.
+    pub batch_size: usize,
+    /// Whether a human minibatch follows the robot one.
+    pub cotrain: bool,
+    /// Total steps of the run (nothing past it needs preparing).
+    pub steps: usize,
 }
 
 /// One logged step.
@@ -298,10 +329,20 @@ pub fn flow_losses(
 
 impl Trainer {
     /// A fresh trainer: seeds the device, allocates the model on `device.autodiff()`.
+    /// With `train.init_vision`, the vision tower starts from that SigLIP file (before the moving average
+    /// is taken), so step 0 trains the imported weights.
     pub fn new(config: PolicyConfig, train: TrainConfig, stats: PolicyStats, device: &Device) -> Result<Self> {
+        Self::build(config, train, stats, device, true)
+    }
+
+    /// [`Trainer::new`]; `import` false skips `train.init_vision` (a resumed run loads its own weights).
+    fn build(config: PolicyConfig, train: TrainConfig, stats: PolicyStats, device: &Device, import: bool) -> Result<Self> {
         train.validate()?;
         let device = device.clone().autodiff();
-        let model = PolicyModel::new_seeded(&config, train.seed, &device)?;
+        let mut model = PolicyModel::new_seeded(&config, train.seed, &device)?;
+        if let (true, Some(path)) = (import, train.init_vision.as_deref()) {
+            crate::import::init_vision_tower(&mut model.vision_tower, &config.vision, path)?;
+        }
         let ema = (train.ema_decay > 0.0).then(|| model.valid());
         Ok(Self { model, optim: optimizer(&train), step: 0, config, train, stats, history: Vec::new(), ema, device })
     }
@@ -322,6 +363,13 @@ impl Trainer {
         let s = self.step;
         let mut rng = step_rng(self.train.seed, s);
         let bs = self.train.batch_size;
+        source.begin_step(&StepPlan {
+            seed: self.train.seed,
+            step: s,
+            batch_size: bs,
+            cotrain: self.train.cotrain,
+            steps: self.train.steps,
+        })?;
         let robot = source.sample(Embodiment::Robot, bs, &mut rng)?;
         let human = if self.train.cotrain { Some(source.sample(Embodiment::Human, bs, &mut rng)?) } else { None };
         let batches: Vec<&TrainBatch> = std::iter::once(&robot).chain(&human).collect();
@@ -439,7 +487,8 @@ impl Trainer {
         let config: PolicyConfig = read_json(&dir.join(CONFIG_FILE))?;
         let stats: PolicyStats = read_json(&dir.join(STATS_FILE))?;
         let state: TrainState = read_json(&dir.join(STATE_FILE))?;
-        let mut t = Self::new(config, state.train, stats, device)?;
+        // The checkpoint's weights replace everything: `init_vision` is not imported again.
+        let mut t = Self::build(config, state.train, stats, device, false)?;
         let wpath = dir.join(WEIGHTS_FILE);
         t.model = t
             .model
