@@ -188,18 +188,16 @@ impl ImageStore {
             distinct.dedup();
             let cells = self.read_group(f, g, key, &distinct)?;
             for w in group {
-                let k = distinct.binary_search(&w.2).map_err(|_| {
-                    DatasetError::InvalidInput(format!("{key}: row {} lost in its row group", w.2))
-                })?;
+                let k = distinct
+                    .binary_search(&w.2)
+                    .map_err(|_| DatasetError::InvalidInput(format!("{key}: row {} lost in its row group", w.2)))?;
                 out[w.3] = Some(cells[k].clone());
             }
             i = end;
         }
         out.into_iter()
             .zip(rows)
-            .map(|(c, &row)| {
-                c.ok_or_else(|| DatasetError::InvalidInput(format!("{key}: row {row} was not read")))
-            })
+            .map(|(c, &row)| c.ok_or_else(|| DatasetError::InvalidInput(format!("{key}: row {row} was not read"))))
             .collect()
     }
 

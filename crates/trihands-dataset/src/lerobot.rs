@@ -1369,7 +1369,14 @@ fn write_data_parquet(ds: &LeRobotDataset, path: &Path, fetch: Option<ImageFetch
             Some(w) => w,
             None => {
                 let file = File::create(path).map_err(io_err(path))?;
-                let props = WriterProperties::builder().set_compression(Compression::SNAPPY).build();
+                // Pages of at most 64 rows / 256 KB (checked every 64 rows), so that reading one row on
+                // demand ([`crate::lazy`], with the offset index) decompresses a few rows, not an episode.
+                let props = WriterProperties::builder()
+                    .set_compression(Compression::SNAPPY)
+                    .set_write_batch_size(64)
+                    .set_data_page_row_count_limit(64)
+                    .set_data_page_size_limit(256 * 1024)
+                    .build();
                 let schema = Arc::new(Schema::new(fields));
                 let w = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(parquet_err(path))?;
                 writer.insert((w, schema))

@@ -167,7 +167,8 @@ fn main() {
     let options = LoaderOptions::default();
     let mut src = StreamingSource::new(Some(human), robot, None, options).expect("source");
 
-    let mut crit = Criterion::default().configure_from_args();
+    // No plots: the HTML report's PDF backend needs system fonts the CI machines lack.
+    let mut crit = Criterion::default().configure_from_args().without_plots();
     let mut g = crit.benchmark_group("policy");
     g.sample_size(10).measurement_time(Duration::from_secs(20)).warm_up_time(Duration::from_secs(3));
     g.throughput(Throughput::Elements(1));

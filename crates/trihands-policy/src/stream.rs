@@ -40,8 +40,8 @@ use trihands_dataset::{DatasetError, Normalizer};
 use crate::batch::TrainBatch;
 use crate::config::{Embodiment, PolicyConfig};
 use crate::data::{
-    SampleParts, SourceConfig, assemble_batch, augment_batch, check_set_dims, decode_chw, draw_batch,
-    gripper_column, push_targets, set_normalizer,
+    SampleParts, SourceConfig, assemble_batch, augment_batch, check_set_dims, decode_chw, draw_batch, gripper_column,
+    push_targets, set_normalizer,
 };
 use crate::error::{PolicyError, Result};
 use crate::train::{DataSource, StepPlan, step_rng};
@@ -156,7 +156,9 @@ impl StreamData {
     pub fn batch(&self, indices: &[usize]) -> Result<TrainBatch> {
         let rows = indices
             .iter()
-            .map(|&i| self.rows.get(i).copied().ok_or_else(|| PolicyError::Shape(format!("sample {i} of {}", self.len()))))
+            .map(|&i| {
+                self.rows.get(i).copied().ok_or_else(|| PolicyError::Shape(format!("sample {i} of {}", self.len())))
+            })
             .collect::<Result<Vec<_>>>()?;
         let set = &self.set.set;
         let gripper = gripper_column(set, &self.source)?;
@@ -201,7 +203,9 @@ impl Shared {
     fn data(&self, e: Embodiment) -> Result<&StreamData> {
         match e {
             Embodiment::Robot => Ok(&self.robot),
-            Embodiment::Human => self.human.as_ref().ok_or_else(|| PolicyError::Config("no human data to sample".into())),
+            Embodiment::Human => {
+                self.human.as_ref().ok_or_else(|| PolicyError::Config("no human data to sample".into()))
+            }
         }
     }
 
@@ -425,7 +429,12 @@ impl Drop for StreamingSource {
     }
 }
 
-fn worker(shared: &Shared, stop: &AtomicBool, jobs: &Mutex<Receiver<Job>>, results: &Sender<(u64, Result<TrainBatch>)>) {
+fn worker(
+    shared: &Shared,
+    stop: &AtomicBool,
+    jobs: &Mutex<Receiver<Job>>,
+    results: &Sender<(u64, Result<TrainBatch>)>,
+) {
     loop {
         let job = match jobs.lock() {
             Ok(rx) => rx.recv(),
@@ -438,12 +447,13 @@ fn worker(shared: &Shared, stop: &AtomicBool, jobs: &Mutex<Receiver<Job>>, resul
         if job.cancelled.load(Ordering::Relaxed) {
             continue;
         }
-        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| shared.load(&job.draw))).unwrap_or_else(|_| {
-            Err(PolicyError::Dataset(DatasetError::InvalidInput(format!(
-                "the loader thread panicked on a {} minibatch",
-                job.draw.embodiment.name()
-            ))))
-        });
+        let r =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| shared.load(&job.draw))).unwrap_or_else(|_| {
+                Err(PolicyError::Dataset(DatasetError::InvalidInput(format!(
+                    "the loader thread panicked on a {} minibatch",
+                    job.draw.embodiment.name()
+                ))))
+            });
         if results.send((job.id, r)).is_err() {
             return;
         }

@@ -336,7 +336,13 @@ impl Trainer {
     }
 
     /// [`Trainer::new`]; `import` false skips `train.init_vision` (a resumed run loads its own weights).
-    fn build(config: PolicyConfig, train: TrainConfig, stats: PolicyStats, device: &Device, import: bool) -> Result<Self> {
+    fn build(
+        config: PolicyConfig,
+        train: TrainConfig,
+        stats: PolicyStats,
+        device: &Device,
+        import: bool,
+    ) -> Result<Self> {
         train.validate()?;
         let device = device.clone().autodiff();
         let mut model = PolicyModel::new_seeded(&config, train.seed, &device)?;

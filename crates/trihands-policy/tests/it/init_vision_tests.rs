@@ -38,7 +38,15 @@ fn fixture_config() -> PolicyConfig {
 }
 
 fn train(init: Option<PathBuf>) -> TrainConfig {
-    TrainConfig { steps: 4, batch_size: 2, warmup_steps: 1, lr_vision: 1e-3, seed: 3, init_vision: init, ..TrainConfig::default() }
+    TrainConfig {
+        steps: 4,
+        batch_size: 2,
+        warmup_steps: 1,
+        lr_vision: 1e-3,
+        seed: 3,
+        init_vision: init,
+        ..TrainConfig::default()
+    }
 }
 
 #[test]

@@ -269,8 +269,9 @@ fn streamed_data_checks_the_set_like_the_in_memory_loader() {
     let err = StreamData::open(&s.human, Embodiment::Human, &nowrist, &c).expect_err("no wrist column");
     assert!(err.to_string().contains(WRIST), "{err}");
     let h = StreamData::open(&s.human, Embodiment::Human, &human_source(), &c).expect("open");
-    let mem = EmbodimentData::from_trainset(&TrainSet::open(&s.human).expect("open"), Embodiment::Human, &human_source(), &c)
-        .expect("mem");
+    let mem =
+        EmbodimentData::from_trainset(&TrainSet::open(&s.human).expect("open"), Embodiment::Human, &human_source(), &c)
+            .expect("mem");
     assert_eq!((h.len(), h.rows.clone(), h.dropped), (mem.len, mem.rows.clone(), mem.dropped));
     let odd = h.filter_rows(|r| r % 2 == 1);
     let odd_mem = mem.filter_rows(|r| r % 2 == 1);
