@@ -14,7 +14,9 @@
 //! * `policy/stream_train_step_224`: a real training step of the tiny policy at 224² (its 16-token grid
 //!   kept by a patch size of 56) fed by the stream, workers included.
 //!
-//! At the end it prints the peak resident memory (`VmHWM` of `/proc/self/status`), which covers opening
+//! It also prints the loader's CPU time per step (all threads, from `/proc/self/task/*/schedstat`), since
+//! on the shared 2-core machine wall time mostly measures the other load. At the end it prints the peak
+//! resident memory (`VmHWM` of `/proc/self/status`), which covers opening
 //! (checksum verification and the index of 1 M samples), the workers and both benches.
 //! `TRIHANDS_STREAM_BENCH_FRAMES` changes the human set's size (for a quick look; the figure is at
 //! the default 1,000,000).
@@ -123,6 +125,16 @@ fn kib(field: &str) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// CPU time of every thread of this process, in nanoseconds (`None` without `/proc`).
+fn process_cpu_ns() -> Option<u64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()?.flatten() {
+        let s = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
+        total += s.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
+}
+
 fn config() -> PolicyConfig {
     let mut c = PolicyConfig::tiny();
     c.vision.image_size = 224;
@@ -186,6 +198,25 @@ fn main() {
         })
     });
     println!("loader: {:?} over {step} steps", src.stats());
+    // CPU time of the whole process (workers included) per step: on the shared machine wall time mostly
+    // measures the other load; CPU time / 2 is the wall time two free cores would need.
+    let (n, cpu0, wall0) = (200, process_cpu_ns(), Instant::now());
+    for _ in 0..n {
+        let plan = StepPlan { seed, step, batch_size: BATCH, cotrain: true, steps: usize::MAX };
+        src.begin_step(&plan).expect("plan");
+        let mut rng = step_rng(seed, step);
+        black_box(src.sample(Embodiment::Robot, BATCH, &mut rng).expect("robot batch"));
+        black_box(src.sample(Embodiment::Human, BATCH, &mut rng).expect("human batch"));
+        step += 1;
+    }
+    if let (Some(a), Some(b)) = (cpu0, process_cpu_ns()) {
+        let cpu_ms = (b - a) as f64 / 1e6 / n as f64;
+        println!(
+            "loader CPU time per 16 + 16 step: {cpu_ms:.1} ms (all threads; wall {:.1} ms): {:.1} steps/s on 2 free cores",
+            wall0.elapsed().as_secs_f64() * 1e3 / n as f64,
+            2e3 / cpu_ms
+        );
+    }
     let train = TrainConfig { steps: 1_000_000, batch_size: BATCH, seed: 1, ..TrainConfig::default() };
     let mut trainer = Trainer::new(c.clone(), train, PolicyStats::identity(&c), &Device::flex()).expect("trainer");
     // A fresh source: the trainer's own seed and steps.

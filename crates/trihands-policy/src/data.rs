@@ -6,6 +6,10 @@
 //! rotations untouched), so the model's own [`crate::PolicyStats`] should be the identity. Chunks whose
 //! positions leave the 1st–99th percentile range are dropped when the set was built with
 //! `OutlierMode::Drop`, and clipped otherwise.
+//!
+//! A set too large to decode into memory (`3·S²` bytes a sample) is streamed instead:
+//! [`crate::stream::StreamingSource`] reads and decodes the images on demand in worker threads and returns
+//! the same batches, bit for bit, through the shared functions of this module.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;

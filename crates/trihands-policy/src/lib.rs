@@ -46,6 +46,10 @@
 //! Host-side `Vec<f32>` types (no burn types) documented in [`batch`]; the dataset crate fills
 //! them and never depends on burn. Actions and proprio are normalised per embodiment with
 //! [`batch::NormStats`] (mean/std, std floored at 1e-3) and denormalised by [`policy::Policy::act`].
+//! Training sets feed the trainer either decoded in memory ([`data::TrainSetSource`]) or streamed from
+//! disk by worker threads into a bounded prefetch queue ([`stream::StreamingSource`], same batches bit for
+//! bit, memory bounded by the per-sample index). `TrainConfig::init_vision` starts the vision tower from
+//! an HF SigLIP `model.safetensors` ([`import::init_vision_tower`], shapes checked tensor by tensor).
 //!
 //! ## Backends ([`device::parse_device`])
 //! `flex` (default, pure-Rust CPU), `ndarray` (feature `ndarray`, deprecated in burn), `wgpu`
