@@ -114,6 +114,8 @@ enum Goal {
     /// Median time per element (criterion's median over the throughput's elements) below this many
     /// milliseconds.
     MedianPerElementBelowMs(f64),
+    /// Throughput at least `factor` × another criterion benchmark's throughput (same unit).
+    RateTimesBench { bench: &'static str, factor: f64 },
 }
 
 /// The issues' speed targets: (issue, criterion id, goal).
@@ -153,6 +155,9 @@ const TARGETS: &[(u32, &str, Goal)] = &[
     (16, "robot/collision/segment_demo_replay", Goal::MedianPerElementBelowMs(0.1)),
     (16, "robot/collision/segment_grasp_approach", Goal::MedianPerElementBelowMs(0.1)),
     (16, "robot/collision/segment_worst_random", Goal::MedianPerElementBelowMs(0.1)),
+    // Streaming loader: 16 + 16 batches from a 1 M-frame 224² set at ≥ 2× the tiny step's rate (its peak
+    // memory, ≤ 4 GB, is printed by the bench itself).
+    (20, "policy/stream_loader_1m", Goal::RateTimesBench { bench: "policy/train_step_tiny", factor: 2.0 }),
 ];
 
 fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
@@ -183,6 +188,15 @@ fn print_targets(rows: &[Row], references: &BTreeMap<String, f64>) {
             Goal::RateAtLeast(bound) => {
                 let ours = rate.unwrap_or(0.0);
                 (format!("≥ {}/s", human(*bound)), Some(ours / bound), Some(ours >= *bound))
+            }
+            Goal::RateTimesBench { bench, factor } => {
+                match (rows.iter().find(|r| r.id == *bench).and_then(Row::per_second), rate) {
+                    (Some(theirs), Some(ours)) => {
+                        let ratio = ours / theirs;
+                        (format!("≥ {factor}× {bench} ({}/s)", human(theirs)), Some(ratio), Some(ratio >= *factor))
+                    }
+                    _ => (format!("≥ {factor}× {bench} (not measured)"), None, None),
+                }
             }
             Goal::TimeBelowMs(bound) => {
                 let ms = row.mean_ns / 1e6;

@@ -26,8 +26,9 @@ use trihands_dataset::TrainSet;
 use trihands_dataset::image::Augment;
 use trihands_geometry::output::OutputLock;
 use trihands_policy::batch::{ImageBatch, TrainBatch};
-use trihands_policy::data::{EmbodimentData, SourceConfig, WRIST_SEED, augment_images};
+use trihands_policy::data::{EmbodimentData, SourceConfig, augment_batch};
 use trihands_policy::device::parse_device;
+use trihands_policy::stream::{LoaderOptions, StreamData, StreamingSource};
 use trihands_policy::train::{CheckpointTarget, StepLog, inspect_checkpoint_target};
 use trihands_policy::{
     DataSource, Embodiment, Policy, PolicyConfig, PolicyStats, TrainConfig, Trainer, TrainingData, TrainingSetInfo,
@@ -74,6 +75,27 @@ impl Default for ValidationConfig {
     }
 }
 
+/// How training sets reach the trainer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoaderConfig {
+    /// Read images on demand by worker threads into a bounded prefetch queue ([`trihands_policy::stream`]):
+    /// memory bounded whatever the sets' size. Off: every image is decoded into memory once (fastest for
+    /// sets that fit). Streaming takes one training set per embodiment.
+    pub streaming: bool,
+    /// Worker threads that read and decode images, when streaming.
+    pub workers: usize,
+    /// Steps prepared ahead of the trainer, when streaming.
+    pub prefetch_steps: usize,
+}
+
+impl Default for LoaderConfig {
+    fn default() -> Self {
+        let o = LoaderOptions::default();
+        Self { streaming: false, workers: o.workers, prefetch_steps: o.prefetch_steps }
+    }
+}
+
 /// The train stage's config (a config file; every field has a default).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -96,6 +118,8 @@ pub struct TrainStageConfig {
     pub human_source: SourceConfig,
     /// Checkpoint selection.
     pub validation: ValidationConfig,
+    /// In memory or streamed from disk.
+    pub loader: LoaderConfig,
     /// Write `last/` every this many steps (0: only at the end).
     pub checkpoint_every: usize,
     /// `flex` (default), `ndarray`, `wgpu`, `cuda[:N]`.
@@ -131,6 +155,7 @@ impl Default for TrainStageConfig {
                 relative_positions: true,
             },
             validation: ValidationConfig::default(),
+            loader: LoaderConfig::default(),
             checkpoint_every: 1000,
             device: "flex".into(),
         }
@@ -157,6 +182,13 @@ impl TrainStageConfig {
         if self.validation.every_nth_episode == 1 {
             return Err(PipelineError::InvalidConfig(
                 "validation.every_nth_episode = 1 would hold out every robot episode".into(),
+            ));
+        }
+        if self.loader.streaming && (self.robot.len() != 1 || (self.train.cotrain && self.human.len() != 1)) {
+            return Err(PipelineError::InvalidConfig(
+                "the streaming loader takes one training set per embodiment; merge the sets or load them in memory \
+                 (loader.streaming = false)"
+                    .into(),
             ));
         }
         if self.validation.batch == 0 || self.validation.max_batches == 0 {
@@ -262,11 +294,7 @@ impl DataSource for MultiSetSource {
             .collect::<trihands_policy::Result<Vec<_>>>()?;
         let mut out = concat_batches(parts)?;
         if let Some(augment) = &self.augment {
-            let seed: u64 = rng.random();
-            augment_images(&mut out.obs.ego, augment, seed)?;
-            if let Some(w) = out.obs.wrist.as_mut() {
-                augment_images(w, augment, seed ^ WRIST_SEED)?;
-            }
+            augment_batch(&mut out, augment, rng.random())?;
         }
         Ok(out)
     }
@@ -302,26 +330,71 @@ fn append_images(a: &mut ImageBatch, b: ImageBatch) {
     a.batch += b.batch;
 }
 
-/// One training set, decoded and split.
-struct LoadedSet {
-    train: EmbodimentData,
-    validation: Option<EmbodimentData>,
+/// One training set, opened and split into training and held-out samples.
+struct LoadedSet<D> {
+    train: D,
+    validation: Option<D>,
     info: TrainingSetInfo,
 }
 
-fn load_set(
+/// What the two loaders' data have in common.
+trait SetData: Sized {
+    fn len(&self) -> usize;
+    fn keep_rows(&self, keep: &dyn Fn(usize) -> bool) -> Self;
+    fn normalizer(&self) -> &trihands_dataset::Normalizer;
+    fn dropped(&self) -> usize;
+    fn batch(&self, indices: &[usize]) -> trihands_policy::Result<TrainBatch>;
+}
+
+impl SetData for EmbodimentData {
+    fn len(&self) -> usize {
+        self.len
+    }
+    fn keep_rows(&self, keep: &dyn Fn(usize) -> bool) -> Self {
+        self.filter_rows(keep)
+    }
+    fn normalizer(&self) -> &trihands_dataset::Normalizer {
+        &self.normalizer
+    }
+    fn dropped(&self) -> usize {
+        self.dropped
+    }
+    fn batch(&self, indices: &[usize]) -> trihands_policy::Result<TrainBatch> {
+        EmbodimentData::batch(self, indices)
+    }
+}
+
+impl SetData for StreamData {
+    fn len(&self) -> usize {
+        StreamData::len(self)
+    }
+    fn keep_rows(&self, keep: &dyn Fn(usize) -> bool) -> Self {
+        self.filter_rows(keep)
+    }
+    fn normalizer(&self) -> &trihands_dataset::Normalizer {
+        &self.normalizer
+    }
+    fn dropped(&self) -> usize {
+        self.dropped
+    }
+    fn batch(&self, indices: &[usize]) -> trihands_policy::Result<TrainBatch> {
+        StreamData::batch(self, indices)
+    }
+}
+
+/// Splits `all` (of the set at `path`) into training and held-out samples: robot episodes n−1, 2n−1, … of
+/// `episodes` are held out.
+fn split_set<D: SetData>(
     path: &Path,
+    all: D,
+    episodes: &[trihands_dataset::lerobot::EpisodeMeta],
     embodiment: Embodiment,
     source: &SourceConfig,
-    config: &PolicyConfig,
+    space: trihands_dataset::ActionSpace,
     every_nth_episode: usize,
-) -> Result<LoadedSet> {
-    let set = TrainSet::open(path)?;
-    let all = EmbodimentData::from_trainset(&set, embodiment, source, config)
-        .map_err(|e| PipelineError::input(path, e.to_string()))?;
+) -> Result<LoadedSet<D>> {
     let held_out: Vec<std::ops::Range<usize>> = if embodiment == Embodiment::Robot && every_nth_episode > 1 {
-        set.dataset
-            .episodes
+        episodes
             .iter()
             .enumerate()
             .filter(|(i, _)| i % every_nth_episode == every_nth_episode - 1)
@@ -334,35 +407,129 @@ fn load_set(
     let (train, validation) = if held_out.is_empty() {
         (all, None)
     } else {
-        (all.filter_rows(|r| !is_held_out(r)), Some(all.filter_rows(is_held_out)))
+        (all.keep_rows(&|r| !is_held_out(r)), Some(all.keep_rows(&is_held_out)))
     };
-    if train.len == 0 {
+    if train.len() == 0 {
         return Err(PipelineError::input(path, "no training samples are left after the validation hold-out"));
     }
     let info = TrainingSetInfo {
         path: path.display().to_string(),
         source: source.clone(),
-        space: set.meta.config.space,
-        normalizer: train.normalizer.clone(),
-        samples: train.len,
-        dropped: train.dropped,
+        space,
+        normalizer: train.normalizer().clone(),
+        samples: train.len(),
+        dropped: train.dropped(),
     };
     Ok(LoadedSet { train, validation, info })
 }
 
+fn load_in_memory(
+    path: &Path,
+    embodiment: Embodiment,
+    source: &SourceConfig,
+    config: &PolicyConfig,
+    every_nth_episode: usize,
+) -> Result<LoadedSet<EmbodimentData>> {
+    let set = TrainSet::open(path)?;
+    let all = EmbodimentData::from_trainset(&set, embodiment, source, config)
+        .map_err(|e| PipelineError::input(path, e.to_string()))?;
+    split_set(path, all, &set.dataset.episodes, embodiment, source, set.meta.config.space, every_nth_episode)
+}
+
+fn load_streaming(
+    path: &Path,
+    embodiment: Embodiment,
+    source: &SourceConfig,
+    config: &PolicyConfig,
+    every_nth_episode: usize,
+) -> Result<LoadedSet<StreamData>> {
+    let all =
+        StreamData::open(path, embodiment, source, config).map_err(|e| PipelineError::input(path, e.to_string()))?;
+    let (episodes, space) = (all.set().set.dataset.episodes.clone(), all.set().set.meta.config.space);
+    split_set(path, all, &episodes, embodiment, source, space, every_nth_episode)
+}
+
+/// The trainer's source, its validation batches and what it was built from.
+struct Prepared {
+    source: Box<dyn DataSource>,
+    validation: Vec<TrainBatch>,
+    data: TrainingData,
+    samples: (usize, usize),
+    validation_samples: usize,
+}
+
+fn prepared<D: SetData>(
+    robot: &[LoadedSet<D>],
+    human: &[LoadedSet<D>],
+    v: &ValidationConfig,
+    source: Box<dyn DataSource>,
+) -> Result<Prepared> {
+    Ok(Prepared {
+        source,
+        validation: validation_batches(robot, v)?,
+        data: TrainingData {
+            robot: robot.iter().map(|s| s.info.clone()).collect(),
+            human: human.iter().map(|s| s.info.clone()).collect(),
+        },
+        samples: (robot.iter().map(|s| s.train.len()).sum(), human.iter().map(|s| s.train.len()).sum()),
+        validation_samples: robot.iter().filter_map(|s| s.validation.as_ref()).map(|d| d.len()).sum(),
+    })
+}
+
+/// Opens every set of `config` with its loader.
+fn prepare(config: &TrainStageConfig, policy: &PolicyConfig) -> Result<Prepared> {
+    let every = config.validation.every_nth_episode;
+    let humans = if config.train.cotrain { config.human.as_slice() } else { &[] };
+    if config.loader.streaming {
+        let robot = load_streaming(&config.robot[0], Embodiment::Robot, &config.robot_source, policy, every)?;
+        let human = humans
+            .first()
+            .map(|p| load_streaming(p, Embodiment::Human, &config.human_source, policy, 0))
+            .transpose()?;
+        let options = LoaderOptions { workers: config.loader.workers, prefetch_steps: config.loader.prefetch_steps };
+        let source = StreamingSource::new(
+            human.as_ref().map(|h| h.train.clone()),
+            robot.train.clone(),
+            policy.augment,
+            options,
+        )?;
+        prepared(std::slice::from_ref(&robot), human.as_slice(), &config.validation, Box::new(source))
+    } else {
+        let robot = config
+            .robot
+            .iter()
+            .map(|p| load_in_memory(p, Embodiment::Robot, &config.robot_source, policy, every))
+            .collect::<Result<Vec<_>>>()?;
+        let human = humans
+            .iter()
+            .map(|p| load_in_memory(p, Embodiment::Human, &config.human_source, policy, 0))
+            .collect::<Result<Vec<_>>>()?;
+        let source = MultiSetSource {
+            robot: robot.iter().map(|s| s.train.clone()).collect(),
+            human: human.iter().map(|s| s.train.clone()).collect(),
+            augment: policy.augment,
+        };
+        prepared(&robot, &human, &config.validation, Box::new(source))
+    }
+}
+
 /// Fixed validation minibatches: every `stride`-th sample of each held-out set, in batches of `batch`.
-fn validation_batches(sets: &[LoadedSet], v: &ValidationConfig) -> trihands_policy::Result<Vec<TrainBatch>> {
-    let held: Vec<&EmbodimentData> = sets.iter().filter_map(|s| s.validation.as_ref()).collect();
-    let total: usize = held.iter().map(|d| d.len).sum();
+fn validation_batches<D: SetData>(
+    sets: &[LoadedSet<D>],
+    v: &ValidationConfig,
+) -> trihands_policy::Result<Vec<TrainBatch>> {
+    let held: Vec<&D> = sets.iter().filter_map(|s| s.validation.as_ref()).collect();
+    let total: usize = held.iter().map(|d| d.len()).sum();
     if total == 0 {
         return Ok(Vec::new());
     }
     let n = (v.batch * v.max_batches).min(total);
     let mut batches = Vec::new();
     for d in held {
-        let share = (n * d.len).div_ceil(total).max(1).min(d.len);
-        let stride = (d.len / share).max(1);
-        let indices: Vec<usize> = (0..d.len).step_by(stride).take(share).collect();
+        let len = d.len();
+        let share = (n * len).div_ceil(total).max(1).min(len);
+        let stride = (len / share).max(1);
+        let indices: Vec<usize> = (0..len).step_by(stride).take(share).collect();
         for c in indices.chunks(v.batch) {
             batches.push(d.batch(c)?);
         }
@@ -447,26 +614,8 @@ pub fn train(
     let config = previous.as_ref().map_or_else(|| config.clone(), |r| r.config.clone());
     config.validate()?;
     let policy_config = config.policy_config();
-    let every = config.validation.every_nth_episode;
-    let robot = config
-        .robot
-        .iter()
-        .map(|p| load_set(p, Embodiment::Robot, &config.robot_source, &policy_config, every))
-        .collect::<Result<Vec<_>>>()?;
-    let human = if config.train.cotrain {
-        config
-            .human
-            .iter()
-            .map(|p| load_set(p, Embodiment::Human, &config.human_source, &policy_config, 0))
-            .collect::<Result<Vec<_>>>()?
-    } else {
-        Vec::new()
-    };
-    let val_batches = validation_batches(&robot, &config.validation)?;
-    let data = TrainingData {
-        robot: robot.iter().map(|s| s.info.clone()).collect(),
-        human: human.iter().map(|s| s.info.clone()).collect(),
-    };
+    let Prepared { mut source, validation: val_batches, data, samples, validation_samples } =
+        prepare(&config, &policy_config)?;
     let device = parse_device(&config.device)?;
     let (mut trainer, mut best) = match &previous {
         Some(run) => (Trainer::resume(&out.join(LAST_DIR), &device)?, run.best),
@@ -488,15 +637,10 @@ pub fn train(
     std::fs::create_dir_all(out).map_err(|e| PipelineError::io(out, e))?;
     let run_file = |best: Option<(usize, f64)>| RunFile { format: RUN_FORMAT.into(), config: config.clone(), best };
     write_json(&out.join(RUN_FILE), &run_file(best))?;
-    let mut source = MultiSetSource {
-        robot: robot.iter().map(|s| s.train.clone()).collect(),
-        human: human.iter().map(|s| s.train.clone()).collect(),
-        augment: policy_config.augment,
-    };
     let mut val_log = read_validation_log(&out.join("validation.csv"), trainer.step);
     let total = trainer.train.steps;
     while trainer.step < total {
-        let log = trainer.step(&mut source)?;
+        let log = trainer.step(source.as_mut())?;
         let done = trainer.step;
         let mut validation = None;
         if !val_batches.is_empty() && (done % config.validation.every_steps.max(1) == 0 || done == total) {
@@ -525,8 +669,8 @@ pub fn train(
     write_validation_log(&out.join("validation.csv"), &val_log)?;
     Ok(TrainReport {
         out: out.to_path_buf(),
-        samples: (robot.iter().map(|s| s.train.len).sum(), human.iter().map(|s| s.train.len).sum()),
-        validation_samples: robot.iter().filter_map(|s| s.validation.as_ref()).map(|d| d.len).sum(),
+        samples,
+        validation_samples,
         best: best.unwrap_or((trainer.step, f64::NAN)),
         history: trainer.history.clone(),
     })

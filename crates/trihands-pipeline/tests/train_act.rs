@@ -228,3 +228,23 @@ fn every_default_is_written_out_and_read_back() {
     let err = parse::<TrainStageConfig>(r#"{"trian": {}}"#, ConfigFormat::Json).unwrap_err();
     assert!(err.contains("unknown field `trian`"), "{err}");
 }
+
+#[test]
+fn the_streaming_loader_trains_the_same_run_as_the_in_memory_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let robot = write_set(tmp.path(), 6, 3);
+    let human = write_set(tmp.path(), 3, 4);
+    let memory = config(vec![robot.clone()], vec![human.clone()], 3);
+    let mut streamed = memory.clone();
+    streamed.loader.streaming = true;
+    let a = train(&memory, &tmp.path().join("memory"), Existing::Refuse, &mut |_| {}).unwrap();
+    let b = train(&streamed, &tmp.path().join("streamed"), Existing::Refuse, &mut |_| {}).unwrap();
+    assert_eq!(a.history, b.history, "same draws, same batches, same steps");
+    assert_eq!((a.samples, a.validation_samples, a.best), (b.samples, b.validation_samples, b.best));
+
+    // Streaming takes one set per embodiment.
+    let mut two = streamed.clone();
+    two.robot.push(robot);
+    let err = train(&two, &tmp.path().join("two"), Existing::Refuse, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("one training set per embodiment"), "{err}");
+}

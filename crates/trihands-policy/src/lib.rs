@@ -46,6 +46,10 @@
 //! Host-side `Vec<f32>` types (no burn types) documented in [`batch`]; the dataset crate fills
 //! them and never depends on burn. Actions and proprio are normalised per embodiment with
 //! [`batch::NormStats`] (mean/std, std floored at 1e-3) and denormalised by [`policy::Policy::act`].
+//! Training sets feed the trainer either decoded in memory ([`data::TrainSetSource`]) or streamed from
+//! disk by worker threads into a bounded prefetch queue ([`stream::StreamingSource`], same batches bit for
+//! bit, memory bounded by the per-sample index). `TrainConfig::init_vision` starts the vision tower from
+//! an HF SigLIP `model.safetensors` ([`import::init_vision_tower`], shapes checked tensor by tensor).
 //!
 //! ## Backends ([`device::parse_device`])
 //! `flex` (default, pure-Rust CPU), `ndarray` (feature `ndarray`, deprecated in burn), `wgpu`
@@ -68,6 +72,7 @@ pub mod memory;
 pub mod model;
 pub mod policy;
 pub mod siglip;
+pub mod stream;
 pub mod synthetic;
 pub mod train;
 pub mod training_data;
@@ -78,5 +83,5 @@ pub use burn;
 pub use config::{Embodiment, PolicyConfig, Variant};
 pub use error::{PolicyError, Result};
 pub use policy::{ActionChunk, Policy};
-pub use train::{DataSource, TrainConfig, Trainer};
+pub use train::{DataSource, StepPlan, TrainConfig, Trainer};
 pub use training_data::{TrainingData, TrainingSetInfo};

@@ -438,6 +438,16 @@ pub struct TrainArgs {
     /// `flex` (default), `ndarray`, `wgpu`, `cuda[:N]`.
     #[arg(long)]
     device: Option<String>,
+    /// Stream images from disk (worker threads, bounded prefetch queue) instead of decoding every image into
+    /// memory first: for sets larger than memory. One set per embodiment.
+    #[arg(long)]
+    stream: bool,
+    /// Worker threads of the streaming loader.
+    #[arg(long, requires = "stream")]
+    loader_workers: Option<usize>,
+    /// Start the vision tower from an HF SigLIP `model.safetensors` (its shapes must match the policy's tower).
+    #[arg(long, value_name = "FILE")]
+    init_vision: Option<PathBuf>,
     /// Replace a previous run at --out.
     #[arg(long, conflicts_with = "resume")]
     force: bool,
@@ -483,6 +493,15 @@ fn resolve_train_config(a: &TrainArgs) -> anyhow::Result<TrainStageConfig> {
     }
     if let Some(d) = &a.device {
         c.device = d.clone();
+    }
+    if a.stream {
+        c.loader.streaming = true;
+    }
+    if let Some(w) = a.loader_workers {
+        c.loader.workers = w;
+    }
+    if let Some(f) = &a.init_vision {
+        c.train.init_vision = Some(f.clone());
     }
     Ok(c)
 }
