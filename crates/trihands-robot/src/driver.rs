@@ -24,9 +24,10 @@ use crate::error::{Result, RobotError};
 use crate::executor::ReplayFile;
 use crate::kinematics::{DOF, Joints, ZeroConvention, check_finite};
 use crate::protocol::{
-    ArmStatusCode, CanFrame, Command, ControlMode, DRIVER_STATUS_ENABLED, EmergencyStop, Feedback, FeedbackControlMode,
-    GRIPPER_STATUS_ENABLED, GripperCode, IdOffset, InstallationPose, LimitQuery, Linkage, MitMode, MotorSelect,
-    MoveMode, ProtocolError, firmware_version, joint_command_frames, m_to_um, mdeg_to_rad, um_to_m,
+    ArmStatusCode, CanFrame, Command, ControlMode, DRIVER_STATUS_ENABLED, EmergencyStop, EndVelAcc, Feedback,
+    FeedbackControlMode, GRIPPER_STATUS_ENABLED, GripperCode, GripperTeachParams, IdOffset, InstallationPose,
+    LimitQuery, Linkage, MitMode, MotorSelect, MoveMode, ProtocolError, firmware_version, joint_command_frames,
+    m_to_um, mdeg_to_rad, um_to_m,
 };
 
 /// A value with the time it was received (the driver clock's time).
@@ -60,6 +61,10 @@ pub struct MotorLimitReport {
     pub max_rad: f64,
     /// Raw max-speed value (unit in conflict, piper.md §5).
     pub max_speed_raw: u16,
+    /// The raw 0.1° limits as sent by the arm (max, min).
+    pub raw_ddeg: (i16, i16),
+    /// When the reply arrived.
+    pub at: Duration,
 }
 
 /// Everything the driver has heard from the arm, each with its arrival time.
@@ -77,6 +82,16 @@ pub struct ArmState {
     pub motor_position_rad: [Option<Stamped<f64>>; DOF],
     /// Motor limit replies (0x473).
     pub motor_limits: [Option<MotorLimitReport>; DOF],
+    /// Max-acceleration replies (0x47C), raw.
+    pub motor_max_accel_raw: [Option<Stamped<u16>>; DOF],
+    /// The latest set-command acknowledgement (0x476): instruction index and zero-set flag.
+    pub last_ack: Option<Stamped<(u8, u8)>>,
+    /// The latest end-effector limits reply (0x478).
+    pub end_vel_acc: Option<Stamped<EndVelAcc>>,
+    /// The latest collision-level reply (0x47B).
+    pub collision_levels: Option<Stamped<[u8; DOF]>>,
+    /// The latest gripper / teach-pendant parameter reply (0x47E).
+    pub gripper_teach: Option<Stamped<GripperTeachParams>>,
     firmware_bytes: Vec<u8>,
     /// Frames that failed to decode, and the last such error.
     pub decode_errors: u64,
@@ -160,15 +175,28 @@ impl ArmState {
                         min_rad: (f64::from(min_angle_ddeg) / 10.0).to_radians(),
                         max_rad: (f64::from(max_angle_ddeg) / 10.0).to_radians(),
                         max_speed_raw,
+                        raw_ddeg: (max_angle_ddeg, min_angle_ddeg),
+                        at,
                     });
                 }
             }
+            Feedback::MotorMaxAccel { motor, max_accel_raw } => {
+                if let Some(slot) = self.motor_max_accel_raw.get_mut(usize::from(motor).wrapping_sub(1)) {
+                    *slot = Some(Stamped { value: max_accel_raw, at });
+                }
+            }
+            Feedback::SetAck { instruction_index, zero_set_ok } => {
+                self.last_ack = Some(Stamped { value: (instruction_index, zero_set_ok), at });
+            }
+            Feedback::EndVelAccParams(e) => self.end_vel_acc = Some(Stamped { value: e, at }),
+            Feedback::CollisionLevels { levels } => self.collision_levels = Some(Stamped { value: levels, at }),
+            Feedback::GripperTeachParams(p) => self.gripper_teach = Some(Stamped { value: p, at }),
             Feedback::FirmwareChunk(bytes) => {
                 if self.firmware_bytes.len() < 256 {
                     self.firmware_bytes.extend_from_slice(&bytes);
                 }
             }
-            Feedback::MotorMaxAccel { .. } | Feedback::SetAck { .. } | Feedback::LeaderCommand(_) => {}
+            Feedback::LeaderCommand(_) => {}
         }
     }
 }
@@ -308,7 +336,7 @@ impl<B: CanBus, C: Clock> PiperDriver<B, C> {
         Ok(n)
     }
 
-    fn sleep_for(&mut self, dt: Duration) {
+    pub(crate) fn sleep_for(&mut self, dt: Duration) {
         let t = self.clock.now() + dt;
         self.clock.sleep_until(t);
     }

@@ -37,6 +37,9 @@ pub enum RobotError {
     /// The arm did not answer as expected within the allowed time.
     #[error("timeout: {0}")]
     Timeout(String),
+    /// The arm answered a configuration command with other values than were set.
+    #[error("arm configuration: {0}")]
+    ConfigMismatch(String),
     /// The feedback watchdog fired (no fresh feedback); the arm was held and then disabled.
     #[error("watchdog: no feedback for {age_s:.3} s (limit {limit_s:.3} s); arm disabled")]
     Watchdog {

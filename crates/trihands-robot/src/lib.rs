@@ -51,6 +51,7 @@
 //! assert!((reached.translation.vector - base_from_tcp.translation.vector).norm() < 1e-3);
 //! ```
 
+pub mod arm_config;
 pub mod bus;
 pub mod clock;
 pub mod driver;

@@ -10,6 +10,10 @@
 //! puts on the bus (0x151, 0x155–0x157, 0x159), which the SDK also decodes. 0x4AF appears in both: the
 //! query is [`Command::FirmwareQuery`], the reply chunks are [`Feedback::FirmwareChunk`].
 //!
+//! The configuration frames (0x474, 0x477, 0x479, 0x47A, 0x47D, their replies 0x478, 0x47B, 0x47E) and
+//! 0x158 (MOVE C point), 0x191 (leader homing) are typed too. One check goes beyond the SDK: collision
+//! levels (0x47A, 0x47B) above 8 are refused, where the SDK sends and accepts any byte.
+//!
 //! Decoding follows the SDK's byte layout and signedness, and is stricter where the SDK would pass garbage
 //! on: a DLC other than 8, an unknown id, an enumerated byte outside its documented values, or a bad MIT
 //! checksum is a [`ProtocolError`]. Encoding validates the ranges the SDK validates (it raises
@@ -260,6 +264,78 @@ u8_enum! {
         BrakeResistorOverTemp = 0x0F }
 }
 
+u8_enum! {
+    /// 0x158 byte 0: which MOVE C point the preceding end-pose command (0x152–0x154) was.
+    MoveCPoint { /// Invalid.
+        Invalid = 0, /// Start point.
+        Start = 1, /// Middle point.
+        Middle = 2, /// End point.
+        End = 3 }
+}
+
+u8_enum! {
+    /// 0x477 byte 0: which parameters to query.
+    ParamQuery { /// No query.
+        None = 0, /// End-effector max velocity / acceleration (reply 0x478).
+        EndVelAcc = 1, /// Collision-protection levels (reply 0x47B).
+        CollisionLevels = 2, /// Current trajectory index.
+        TrajectoryIndex = 3, /// Gripper / teach-pendant parameters (reply 0x47E, fw ≥ V1.5-2).
+        GripperTeachParams = 4 }
+}
+
+u8_enum! {
+    /// 0x477 byte 1: parameters to reset to their defaults.
+    ParamReset { /// No reset.
+        None = 0, /// End-effector velocity / acceleration defaults.
+        EndVelAccDefaults = 1, /// All joint limits, max joint speeds and accelerations to their defaults.
+        JointLimitsDefaults = 2 }
+}
+
+u8_enum! {
+    /// 0x477 byte 2: the periodic 0x481–0x486 feedback switch. The vendor contradicts itself on which code is
+    /// "on" (piper.md §3.3: one docstring 1 = on, every other text 1 = off, 2 = on), so the codes keep numbers.
+    PeriodicFeedback48x { /// Unchanged.
+        Unchanged = 0, /// Code 1 (off per most vendor texts).
+        Code1 = 1, /// Code 2 (on per most vendor texts).
+        Code2 = 2 }
+}
+
+u8_enum! {
+    /// 0x477 byte 4: end load.
+    EndLoad { /// No load.
+        Empty = 0, /// Half load.
+        Half = 1, /// Full load.
+        Full = 2, /// Invalid / unchanged (the SDK's default).
+        Unchanged = 3 }
+}
+
+u8_enum! {
+    /// 0x191: leader ("master") arm homing request (fw ≥ V1.7-4); each mode has a fixed 3-byte pattern.
+    MasterHomeMode { /// `01 00 00`: restore leader/follower mode.
+        RestoreLinkage = 0, /// `01 01 01`: the leader arm homes.
+        LeaderHomes = 1, /// `01 00 01`: leader and follower home together.
+        BothHome = 2 }
+}
+
+impl MasterHomeMode {
+    fn bytes(self) -> [u8; 3] {
+        match self {
+            Self::RestoreLinkage => [1, 0, 0],
+            Self::LeaderHomes => [1, 1, 1],
+            Self::BothHome => [1, 0, 1],
+        }
+    }
+}
+
+/// 0x474 / 0x475 / 0x479: the value that leaves a setting unchanged.
+pub const UNCHANGED_SETTING: u16 = 0x7FFF;
+/// 0x474: the angle value that leaves a limit unchanged (0x7FFF as i16).
+pub const UNCHANGED_ANGLE_DDEG: i16 = 0x7FFF;
+/// 0x474: largest max-speed value the SDK accepts (besides [`UNCHANGED_SETTING`]).
+pub const MAX_JOINT_SPEED_RAW: u16 = 3000;
+/// 0x47A / 0x47B: highest collision-protection level (0 = off).
+pub const MAX_COLLISION_LEVEL: u8 = 8;
+
 /// Which motors a 0x471 enable/disable addresses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum MotorSelect {
@@ -487,6 +563,74 @@ pub enum Command {
     },
     /// 0x4AF: firmware-version query (`01 00 …`).
     FirmwareQuery,
+    /// 0x158: MOVE C point index (send after each point's end-pose command).
+    MoveCPoint {
+        /// Byte 0.
+        point: MoveCPoint,
+    },
+    /// 0x191: leader arm homing request.
+    MasterArmHome {
+        /// Bytes 0–2.
+        mode: MasterHomeMode,
+    },
+    /// 0x474: set a motor's angle limits and max speed ([`UNCHANGED_ANGLE_DDEG`] / [`UNCHANGED_SETTING`]
+    /// leave a value as it is).
+    MotorLimitsSet {
+        /// Motor 1–6.
+        motor: u8,
+        /// Max angle (0.1°).
+        max_angle_ddeg: i16,
+        /// Min angle (0.1°).
+        min_angle_ddeg: i16,
+        /// Max joint speed, raw: 0–3000 or 0x7FFF (SDK text: 0.001 rad/s; AgileX support: 0.01 rad/s, piper.md §5).
+        max_speed_raw: u16,
+    },
+    /// 0x477: parameter query, reset, 0x48x feedback switch and end load.
+    ParamQueryConfig {
+        /// Byte 0.
+        query: ParamQuery,
+        /// Byte 1.
+        reset: ParamReset,
+        /// Byte 2.
+        feedback_48x: PeriodicFeedback48x,
+        /// Byte 3 = 0xAE: the end-load value is valid.
+        end_load_valid: bool,
+        /// Byte 4.
+        end_load: EndLoad,
+    },
+    /// 0x479: end-effector max velocity / acceleration ([`UNCHANGED_SETTING`] leaves a value unchanged).
+    EndVelAccSet(EndVelAcc),
+    /// 0x47A: collision-protection level per joint, 0 (off) to 8.
+    CollisionLevelsSet {
+        /// Joints 1–6.
+        levels: [u8; 6],
+    },
+    /// 0x47D: gripper / teach-pendant parameters (fw ≥ V1.5-2).
+    GripperTeachParamsSet(GripperTeachParams),
+}
+
+/// End-effector limits of 0x479 / 0x478, in the protocol's units.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub struct EndVelAcc {
+    /// Max linear velocity (0.001 m/s).
+    pub max_linear_vel_mm_s: u16,
+    /// Max angular velocity (0.001 rad/s).
+    pub max_angular_vel_mrad_s: u16,
+    /// Max linear acceleration (0.001 m/s²).
+    pub max_linear_acc_mm_s2: u16,
+    /// Max angular acceleration (0.001 rad/s²).
+    pub max_angular_acc_mrad_s2: u16,
+}
+
+/// Gripper / teach-pendant parameters of 0x47D / 0x47E.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub struct GripperTeachParams {
+    /// Teach-pendant stroke factor (%), 100–200 when set.
+    pub teach_stroke_percent: u8,
+    /// Gripper / teach-pendant max stroke (mm): 0, 70 or 100 when set.
+    pub max_stroke_mm: u8,
+    /// Teach-pendant friction, 1–10 when set (reported 0 by firmware before V1.5-8).
+    pub teach_friction: u8,
 }
 
 /// Arm → host messages.
@@ -611,6 +755,16 @@ pub enum Feedback {
         /// Zero-set success (1 = ok).
         zero_set_ok: u8,
     },
+    /// 0x478: end-effector max velocity / acceleration (reply to 0x477 query 1).
+    EndVelAccParams(EndVelAcc),
+    /// 0x47B: collision-protection levels (reply to 0x477 query 2).
+    CollisionLevels {
+        /// Joints 1–6, 0 (off) to 8.
+        levels: [u8; 6],
+    },
+    /// 0x47E: gripper / teach-pendant parameters (reply to 0x477 query 4), as reported (not range-checked:
+    /// older firmware leaves bytes at 0).
+    GripperTeachParams(GripperTeachParams),
     /// 0x4AF: one 8-byte chunk of the ASCII firmware reply.
     FirmwareChunk([u8; 8]),
     /// A control frame seen on the bus (a leader arm's command): 0x151, 0x155–0x157, 0x159.
@@ -686,6 +840,24 @@ fn pair(id: u16, a: i32, b: i32) -> CanFrame {
 
 const AE: u8 = 0xAE;
 
+fn end_vel_acc_bytes(e: &EndVelAcc) -> [u8; 8] {
+    let mut d = [0u8; 8];
+    put_u16(&mut d, 0, e.max_linear_vel_mm_s);
+    put_u16(&mut d, 2, e.max_angular_vel_mrad_s);
+    put_u16(&mut d, 4, e.max_linear_acc_mm_s2);
+    put_u16(&mut d, 6, e.max_angular_acc_mrad_s2);
+    d
+}
+
+fn end_vel_acc_from(d: &[u8; 8]) -> EndVelAcc {
+    EndVelAcc {
+        max_linear_vel_mm_s: get_u16(d, 0),
+        max_angular_vel_mrad_s: get_u16(d, 2),
+        max_linear_acc_mm_s2: get_u16(d, 4),
+        max_angular_acc_mrad_s2: get_u16(d, 6),
+    }
+}
+
 fn mit_crc(d: &[u8; 8]) -> u8 {
     d.iter().take(7).fold(0u8, |acc, b| acc ^ b) & 0x0F
 }
@@ -709,6 +881,13 @@ impl Command {
             Self::QueryMotorLimits { .. } => 0x472,
             Self::JointConfig { .. } => 0x475,
             Self::FirmwareQuery => 0x4AF,
+            Self::MoveCPoint { .. } => 0x158,
+            Self::MasterArmHome { .. } => 0x191,
+            Self::MotorLimitsSet { .. } => 0x474,
+            Self::ParamQueryConfig { .. } => 0x477,
+            Self::EndVelAccSet(_) => 0x479,
+            Self::CollisionLevelsSet { .. } => 0x47A,
+            Self::GripperTeachParamsSet(_) => 0x47D,
         }
     }
 
@@ -790,6 +969,37 @@ impl Command {
                 d[5] = if clear_error { AE } else { 0 };
             }
             Self::FirmwareQuery => d[0] = 1,
+            Self::MoveCPoint { point } => d[0] = point.to_u8(),
+            Self::MasterArmHome { mode } => d[..3].copy_from_slice(&mode.bytes()),
+            Self::MotorLimitsSet { motor, max_angle_ddeg, min_angle_ddeg, max_speed_raw: v } => {
+                range(id, "motor", i64::from(motor), (1..=6).contains(&motor))?;
+                range(id, "max_speed_raw", i64::from(v), v <= MAX_JOINT_SPEED_RAW || v == UNCHANGED_SETTING)?;
+                d[0] = motor;
+                d[1..3].copy_from_slice(&max_angle_ddeg.to_be_bytes());
+                d[3..5].copy_from_slice(&min_angle_ddeg.to_be_bytes());
+                put_u16(&mut d, 5, v);
+            }
+            Self::ParamQueryConfig { query, reset, feedback_48x, end_load_valid, end_load } => {
+                d[0] = query.to_u8();
+                d[1] = reset.to_u8();
+                d[2] = feedback_48x.to_u8();
+                d[3] = if end_load_valid { AE } else { 0 };
+                d[4] = end_load.to_u8();
+            }
+            Self::EndVelAccSet(e) => d = end_vel_acc_bytes(&e),
+            Self::CollisionLevelsSet { levels } => {
+                for (slot, level) in d.iter_mut().zip(levels) {
+                    range(id, "collision_level", i64::from(level), level <= MAX_COLLISION_LEVEL)?;
+                    *slot = level;
+                }
+            }
+            Self::GripperTeachParamsSet(p) => {
+                let f = p.teach_stroke_percent;
+                range(id, "teach_stroke_percent", i64::from(f), (100..=200).contains(&f))?;
+                range(id, "max_stroke_mm", i64::from(p.max_stroke_mm), matches!(p.max_stroke_mm, 0 | 70 | 100))?;
+                range(id, "teach_friction", i64::from(p.teach_friction), (1..=10).contains(&p.teach_friction))?;
+                d[..3].copy_from_slice(&[f, p.max_stroke_mm, p.teach_friction]);
+            }
         }
         Ok(CanFrame::new(id, d))
     }
@@ -875,6 +1085,34 @@ impl Command {
                 clear_error: flag(5, "clear_error")?,
             },
             0x4AF => Self::FirmwareQuery,
+            0x158 => Self::MoveCPoint { point: MoveCPoint::from_u8(d[0], id, "move_c_point")? },
+            0x191 => Self::MasterArmHome {
+                mode: MasterHomeMode::ALL
+                    .iter()
+                    .copied()
+                    .find(|m| m.bytes() == [d[0], d[1], d[2]])
+                    .ok_or(ProtocolError::OutOfRange { id, field: "home_mode", value: i64::from(get_u16(d, 1)) })?,
+            },
+            0x474 => Self::MotorLimitsSet {
+                motor: d[0],
+                max_angle_ddeg: get_u16(d, 1) as i16,
+                min_angle_ddeg: get_u16(d, 3) as i16,
+                max_speed_raw: get_u16(d, 5),
+            },
+            0x477 => Self::ParamQueryConfig {
+                query: ParamQuery::from_u8(d[0], id, "param_query")?,
+                reset: ParamReset::from_u8(d[1], id, "param_reset")?,
+                feedback_48x: PeriodicFeedback48x::from_u8(d[2], id, "feedback_48x")?,
+                end_load_valid: flag(3, "end_load_valid")?,
+                end_load: EndLoad::from_u8(d[4], id, "end_load")?,
+            },
+            0x479 => Self::EndVelAccSet(end_vel_acc_from(d)),
+            0x47A => Self::CollisionLevelsSet { levels: [d[0], d[1], d[2], d[3], d[4], d[5]] },
+            0x47D => Self::GripperTeachParamsSet(GripperTeachParams {
+                teach_stroke_percent: d[0],
+                max_stroke_mm: d[1],
+                teach_friction: d[2],
+            }),
             _ => return Err(ProtocolError::UnknownId { id }),
         };
         // Re-run the encoder's range checks so a decoded command is always encodable.
@@ -900,6 +1138,9 @@ impl Feedback {
             Self::MotorLimits { .. } => 0x473,
             Self::MotorMaxAccel { .. } => 0x47C,
             Self::SetAck { .. } => 0x476,
+            Self::EndVelAccParams(_) => 0x478,
+            Self::CollisionLevels { .. } => 0x47B,
+            Self::GripperTeachParams(_) => 0x47E,
             Self::FirmwareChunk(_) => 0x4AF,
             Self::LeaderCommand(c) => c.id(),
         }
@@ -969,6 +1210,16 @@ impl Feedback {
             Self::SetAck { instruction_index, zero_set_ok } => {
                 d[0] = instruction_index;
                 d[1] = zero_set_ok;
+            }
+            Self::EndVelAccParams(e) => d = end_vel_acc_bytes(&e),
+            Self::CollisionLevels { levels } => {
+                for (slot, level) in d.iter_mut().zip(levels) {
+                    range(id, "collision_level", i64::from(level), level <= MAX_COLLISION_LEVEL)?;
+                    *slot = level;
+                }
+            }
+            Self::GripperTeachParams(p) => {
+                d[..3].copy_from_slice(&[p.teach_stroke_percent, p.max_stroke_mm, p.teach_friction])
             }
             Self::FirmwareChunk(bytes) => d = bytes,
             Self::LeaderCommand(c) => {
@@ -1043,6 +1294,19 @@ impl Feedback {
                 Self::MotorMaxAccel { motor: d[0], max_accel_raw: get_u16(d, 1) }
             }
             0x476 => Self::SetAck { instruction_index: d[0], zero_set_ok: d[1] },
+            0x478 => Self::EndVelAccParams(end_vel_acc_from(d)),
+            0x47B => {
+                let levels = [d[0], d[1], d[2], d[3], d[4], d[5]];
+                for level in levels {
+                    range(id, "collision_level", i64::from(level), level <= MAX_COLLISION_LEVEL)?;
+                }
+                Self::CollisionLevels { levels }
+            }
+            0x47E => Self::GripperTeachParams(GripperTeachParams {
+                teach_stroke_percent: d[0],
+                max_stroke_mm: d[1],
+                teach_friction: d[2],
+            }),
             0x4AF => Self::FirmwareChunk(*d),
             0x151 | 0x155 | 0x156 | 0x157 | 0x159 => Self::LeaderCommand(Command::decode(frame)?),
             _ => return Err(ProtocolError::UnknownId { id }),
@@ -1132,7 +1396,13 @@ mod tests {
         assert!(matches!(Feedback::decode(&short), Err(ProtocolError::WrongDlc { dlc: 4, .. })));
         assert!(matches!(Command::decode(&short), Err(ProtocolError::WrongDlc { .. })));
         assert!(matches!(Feedback::decode(&CanFrame::new(0x2AF, [0; 8])), Err(ProtocolError::UnknownId { .. })));
-        assert!(matches!(Command::decode(&CanFrame::new(0x158, [0; 8])), Err(ProtocolError::UnknownId { .. })));
+        assert!(matches!(Command::decode(&CanFrame::new(0x121, [0; 8])), Err(ProtocolError::UnknownId { .. })));
+        let home = CanFrame::new(0x191, [1, 1, 0, 0, 0, 0, 0, 0]);
+        assert!(matches!(Command::decode(&home), Err(ProtocolError::OutOfRange { field: "home_mode", .. })));
+        let level = Command::CollisionLevelsSet { levels: [0, 1, 2, 9, 0, 0] };
+        assert!(matches!(level.encode(), Err(ProtocolError::OutOfRange { field: "collision_level", value: 9, .. })));
+        let levels = CanFrame::new(0x47B, [1, 2, 3, 4, 5, 9, 0, 0]);
+        assert!(matches!(Feedback::decode(&levels), Err(ProtocolError::OutOfRange { field: "collision_level", .. })));
         let bad_mode = CanFrame::new(0x151, [2, 1, 100, 0, 0, 0, 0, 0]);
         assert!(matches!(Command::decode(&bad_mode), Err(ProtocolError::OutOfRange { field: "control_mode", .. })));
         let fast = CanFrame::new(0x151, [1, 1, 101, 0, 0, 0, 0, 0]);

@@ -19,9 +19,51 @@ use crate::clock::{Clock, SimClock, SystemClock};
 use crate::error::Result;
 use crate::kinematics::{ArmModel, DOF, Joints};
 use crate::protocol::{
-    ArmStatusCode, CanFrame, Command, ControlMode, DRIVER_STATUS_ENABLED, EmergencyStop, Feedback, FeedbackControlMode,
-    GRIPPER_STATUS_ENABLED, GripperCode, LimitQuery, MotorSelect, MoveMode, m_to_um, mdeg_to_rad, rad_to_mdeg, um_to_m,
+    ArmStatusCode, CanFrame, Command, ControlMode, DRIVER_STATUS_ENABLED, EmergencyStop, EndVelAcc, Feedback,
+    FeedbackControlMode, GRIPPER_STATUS_ENABLED, GripperCode, GripperTeachParams, LimitQuery, MotorSelect, MoveMode,
+    ParamQuery, ParamReset, UNCHANGED_ANGLE_DDEG, UNCHANGED_SETTING, m_to_um, mdeg_to_rad, rad_to_mdeg, um_to_m,
 };
+
+/// The simulated arm's stored configuration (what 0x472 / 0x477 queries report and the set commands change).
+/// The defaults are the model's joint limits and made-up end-effector values: the vendor does not publish
+/// the firmware defaults.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StoredConfig {
+    /// Per joint: max angle, min angle (0.1°), max speed raw (0.01 rad/s), max acceleration raw.
+    joints: [(i16, i16, u16, u16); DOF],
+    end_vel_acc: EndVelAcc,
+    collision_levels: [u8; DOF],
+    gripper_teach: GripperTeachParams,
+}
+
+impl StoredConfig {
+    fn defaults(model: &ArmModel) -> Self {
+        let mut joints = [(0, 0, 0, 500); DOF];
+        for (slot, l) in joints.iter_mut().zip(model.limits()) {
+            *slot = (
+                (l.upper.to_degrees() * 10.0).round() as i16,
+                (l.lower.to_degrees() * 10.0).round() as i16,
+                (l.velocity * 100.0).round() as u16,
+                500,
+            );
+        }
+        Self {
+            joints,
+            end_vel_acc: EndVelAcc {
+                max_linear_vel_mm_s: 1000,
+                max_angular_vel_mrad_s: 1000,
+                max_linear_acc_mm_s2: 1000,
+                max_angular_acc_mrad_s2: 1000,
+            },
+            collision_levels: [1; DOF],
+            gripper_teach: GripperTeachParams { teach_stroke_percent: 100, max_stroke_mm: 70, teach_friction: 1 },
+        }
+    }
+}
+
+fn keep_or<T: PartialEq>(new: T, unchanged: T, old: T) -> T {
+    if new == unchanged { old } else { new }
+}
 
 /// Behaviour of the simulated arm.
 #[derive(Debug, Clone)]
@@ -79,6 +121,7 @@ pub struct SimulatedPiper {
     outbox: Vec<CanFrame>,
     commands_seen: usize,
     rejected_frames: usize,
+    stored: StoredConfig,
 }
 
 impl SimulatedPiper {
@@ -86,6 +129,7 @@ impl SimulatedPiper {
     pub fn new(model: ArmModel, config: SimConfig) -> Self {
         let q = model.clamp(&config.initial_joints);
         Self {
+            stored: StoredConfig::defaults(&model),
             model,
             joints: q,
             target: q,
@@ -161,6 +205,19 @@ impl SimulatedPiper {
             *t = mdeg_to_rad(b);
         }
         self.target = self.model.clamp(&self.target);
+        // The stored (configurable) angle limits bound the targets too, as the firmware's do.
+        for (t, (max, min, ..)) in self.target.iter_mut().zip(self.stored.joints) {
+            let (lo, hi) = ((f64::from(min) / 10.0).to_radians(), (f64::from(max) / 10.0).to_radians());
+            if lo <= hi {
+                *t = t.clamp(lo, hi);
+            }
+        }
+    }
+
+    /// The stored angle limits (rad, lower and upper) of joint `motor` (1–6).
+    pub fn stored_joint_limits(&self, motor: u8) -> Option<(f64, f64)> {
+        let (max, min, ..) = *self.stored.joints.get(usize::from(motor).checked_sub(1)?)?;
+        Some(((f64::from(min) / 10.0).to_radians(), (f64::from(max) / 10.0).to_radians()))
     }
 
     /// Handles one frame from the host at time `now`.
@@ -216,21 +273,84 @@ impl SimulatedPiper {
                 self.reply(Feedback::SetAck { instruction_index: 0x71, zero_set_ok: 0 });
             }
             Command::QueryMotorLimits { motor, content } => {
-                if content == LimitQuery::AngleAndMaxSpeed {
-                    let l = self.model.limits();
-                    if let Some(l) = l.get(usize::from(motor).saturating_sub(1)) {
-                        self.reply(Feedback::MotorLimits {
+                if let Some(&(max, min, speed, accel)) = self.stored.joints.get(usize::from(motor).saturating_sub(1)) {
+                    self.reply(match content {
+                        LimitQuery::AngleAndMaxSpeed => Feedback::MotorLimits {
                             motor,
-                            max_angle_ddeg: (l.upper.to_degrees() * 10.0).round() as i16,
-                            min_angle_ddeg: (l.lower.to_degrees() * 10.0).round() as i16,
-                            max_speed_raw: (l.velocity * 100.0).round() as u16,
-                        });
-                    }
-                } else {
-                    self.reply(Feedback::MotorMaxAccel { motor, max_accel_raw: 500 });
+                            max_angle_ddeg: max,
+                            min_angle_ddeg: min,
+                            max_speed_raw: speed,
+                        },
+                        LimitQuery::MaxAcceleration => Feedback::MotorMaxAccel { motor, max_accel_raw: accel },
+                    });
                 }
             }
-            Command::JointConfig { .. } => self.reply(Feedback::SetAck { instruction_index: 0x75, zero_set_ok: 1 }),
+            Command::JointConfig { motor, accel_valid, max_accel_centirad_s2, .. } => {
+                if accel_valid && max_accel_centirad_s2 != UNCHANGED_SETTING {
+                    for (i, j) in self.stored.joints.iter_mut().enumerate() {
+                        if motor == 7 || usize::from(motor) == i + 1 {
+                            j.3 = max_accel_centirad_s2;
+                        }
+                    }
+                }
+                self.reply(Feedback::SetAck { instruction_index: 0x75, zero_set_ok: 1 });
+            }
+            Command::MotorLimitsSet { motor, max_angle_ddeg, min_angle_ddeg, max_speed_raw } => {
+                if let Some(j) = self.stored.joints.get_mut(usize::from(motor).saturating_sub(1)) {
+                    j.0 = keep_or(max_angle_ddeg, UNCHANGED_ANGLE_DDEG, j.0);
+                    j.1 = keep_or(min_angle_ddeg, UNCHANGED_ANGLE_DDEG, j.1);
+                    j.2 = keep_or(max_speed_raw, UNCHANGED_SETTING, j.2);
+                }
+                self.reply(Feedback::SetAck { instruction_index: 0x74, zero_set_ok: 0 });
+            }
+            Command::ParamQueryConfig { query, reset, .. } => {
+                let defaults = StoredConfig::defaults(&self.model);
+                match reset {
+                    ParamReset::None => {}
+                    ParamReset::EndVelAccDefaults => self.stored.end_vel_acc = defaults.end_vel_acc,
+                    ParamReset::JointLimitsDefaults => self.stored.joints = defaults.joints,
+                }
+                match query {
+                    ParamQuery::EndVelAcc => self.reply(Feedback::EndVelAccParams(self.stored.end_vel_acc)),
+                    ParamQuery::CollisionLevels => {
+                        self.reply(Feedback::CollisionLevels { levels: self.stored.collision_levels });
+                    }
+                    ParamQuery::GripperTeachParams => {
+                        self.reply(Feedback::GripperTeachParams(self.stored.gripper_teach))
+                    }
+                    ParamQuery::None | ParamQuery::TrajectoryIndex => {}
+                }
+                if reset != ParamReset::None {
+                    self.reply(Feedback::SetAck { instruction_index: 0x77, zero_set_ok: 0 });
+                }
+            }
+            Command::EndVelAccSet(e) => {
+                let old = self.stored.end_vel_acc;
+                self.stored.end_vel_acc = EndVelAcc {
+                    max_linear_vel_mm_s: keep_or(e.max_linear_vel_mm_s, UNCHANGED_SETTING, old.max_linear_vel_mm_s),
+                    max_angular_vel_mrad_s: keep_or(
+                        e.max_angular_vel_mrad_s,
+                        UNCHANGED_SETTING,
+                        old.max_angular_vel_mrad_s,
+                    ),
+                    max_linear_acc_mm_s2: keep_or(e.max_linear_acc_mm_s2, UNCHANGED_SETTING, old.max_linear_acc_mm_s2),
+                    max_angular_acc_mrad_s2: keep_or(
+                        e.max_angular_acc_mrad_s2,
+                        UNCHANGED_SETTING,
+                        old.max_angular_acc_mrad_s2,
+                    ),
+                };
+                self.reply(Feedback::SetAck { instruction_index: 0x79, zero_set_ok: 0 });
+            }
+            Command::CollisionLevelsSet { levels } => {
+                self.stored.collision_levels = levels;
+                self.reply(Feedback::SetAck { instruction_index: 0x7A, zero_set_ok: 0 });
+            }
+            Command::GripperTeachParamsSet(p) => {
+                self.stored.gripper_teach = p;
+                self.reply(Feedback::SetAck { instruction_index: 0x7D, zero_set_ok: 0 });
+            }
+            Command::MoveCPoint { .. } | Command::MasterArmHome { .. } => {}
             Command::MasterSlaveConfig { .. } => {}
             Command::FirmwareQuery => {
                 let mut bytes = vec![0u8; 4];

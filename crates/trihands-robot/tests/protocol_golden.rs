@@ -66,6 +66,7 @@ fn commands(call: &str, args: &[Value]) -> Result<Vec<Command>, String> {
         args.get(i).and_then(Value::as_i64).ok_or_else(|| format!("arg {i} is not an integer"))
     };
     let u8a = |i: usize| -> Result<u8, String> { u8::try_from(int(i)?).map_err(|e| e.to_string()) };
+    let u16a = |i: usize| -> Result<u16, String> { u16::try_from(int(i)?).map_err(|e| e.to_string()) };
     let i32a = |i: usize| -> Result<i32, String> { i32::try_from(int(i)?).map_err(|e| e.to_string()) };
     let f = |i: usize| -> Result<f64, String> { args.get(i).and_then(Value::as_f64).ok_or("not a number".into()) };
     let e = |e: ProtocolError| e.to_string();
@@ -151,6 +152,53 @@ fn commands(call: &str, args: &[Value]) -> Result<Vec<Command>, String> {
             v.push(Command::FirmwareQuery);
             v
         }
+        "MotorAngleLimitMaxSpdSet" => vec![Command::MotorLimitsSet {
+            motor: u8a(0)?,
+            max_angle_ddeg: i16::try_from(int(1)?).map_err(|x| x.to_string())?,
+            min_angle_ddeg: i16::try_from(int(2)?).map_err(|x| x.to_string())?,
+            max_speed_raw: u16a(3)?,
+        }],
+        "MotorMaxSpdSet" => vec![Command::MotorLimitsSet {
+            motor: u8a(0)?,
+            max_angle_ddeg: UNCHANGED_ANGLE_DDEG,
+            min_angle_ddeg: UNCHANGED_ANGLE_DDEG,
+            max_speed_raw: u16a(1)?,
+        }],
+        "SearchAllMotorMaxAngleSpd" => {
+            (1..=6).map(|motor| Command::QueryMotorLimits { motor, content: LimitQuery::AngleAndMaxSpeed }).collect()
+        }
+        "ArmParamEnquiryAndConfig" => vec![Command::ParamQueryConfig {
+            query: ParamQuery::from_u8(u8a(0)?, 0x477, "query").map_err(e)?,
+            reset: ParamReset::from_u8(u8a(1)?, 0x477, "reset").map_err(e)?,
+            feedback_48x: PeriodicFeedback48x::from_u8(u8a(2)?, 0x477, "48x").map_err(e)?,
+            end_load_valid: flag(u8a(3)?)?,
+            end_load: EndLoad::from_u8(u8a(4)?, 0x477, "load").map_err(e)?,
+        }],
+        "EndSpdAndAccParamSet" => vec![Command::EndVelAccSet(EndVelAcc {
+            max_linear_vel_mm_s: u16a(0)?,
+            max_angular_vel_mrad_s: u16a(1)?,
+            max_linear_acc_mm_s2: u16a(2)?,
+            max_angular_acc_mrad_s2: u16a(3)?,
+        })],
+        "CrashProtectionConfig" => {
+            vec![Command::CollisionLevelsSet { levels: [u8a(0)?, u8a(1)?, u8a(2)?, u8a(3)?, u8a(4)?, u8a(5)?] }]
+        }
+        "GripperTeachingPendantParamConfig" => vec![Command::GripperTeachParamsSet(GripperTeachParams {
+            teach_stroke_percent: u8a(0)?,
+            max_stroke_mm: u8a(1)?,
+            teach_friction: u8a(2)?,
+        })],
+        "MoveCAxisUpdateCtrl" => {
+            vec![Command::MoveCPoint { point: MoveCPoint::from_u8(u8a(0)?, 0x158, "point").map_err(e)? }]
+        }
+        "ReqMasterArmMoveToHome" => vec![Command::MasterArmHome {
+            mode: match u8a(0)? {
+                0 => MasterHomeMode::RestoreLinkage,
+                1 => MasterHomeMode::LeaderHomes,
+                2 => MasterHomeMode::BothHome,
+                m => return Err(format!("home mode {m}")),
+            },
+        }],
         other => return Err(format!("no mapping for SDK call {other}")),
     })
 }
@@ -158,7 +206,10 @@ fn commands(call: &str, args: &[Value]) -> Result<Vec<Command>, String> {
 #[test]
 fn every_encode_case_is_byte_exact_with_the_sdk() {
     let g = golden();
-    assert!(g.encode.len() >= 40);
+    assert!(g.encode.len() >= 86);
+    for id in [0x474, 0x477, 0x479, 0x47A, 0x47D, 0x158, 0x191] {
+        assert!(g.encode.iter().any(|c| c.frames.iter().any(|f| f.id == id)), "no golden frame for 0x{id:03X}");
+    }
     for case in &g.encode {
         let ours = commands(&case.call, &case.args)
             .and_then(|cmds| cmds.iter().map(|c| c.encode().map_err(|e| e.to_string())).collect::<Result<Vec<_>, _>>());
@@ -297,8 +348,27 @@ fn every_decode_case_gives_the_sdk_values() {
                 }
                 other => panic!("unexpected leader command {other:?}"),
             },
+            Feedback::EndVelAccParams(p) => {
+                assert_eq!(f(p.max_linear_vel_mm_s.into()), num(v, "end_max_linear_vel"));
+                assert_eq!(f(p.max_angular_vel_mrad_s.into()), num(v, "end_max_angular_vel"));
+                assert_eq!(f(p.max_linear_acc_mm_s2.into()), num(v, "end_max_linear_acc"));
+                assert_eq!(f(p.max_angular_acc_mrad_s2.into()), num(v, "end_max_angular_acc"));
+            }
+            Feedback::CollisionLevels { levels } => {
+                for (k, level) in levels.iter().enumerate() {
+                    assert_eq!(f((*level).into()), num(v, &format!("joint_{}_protection_level", k + 1)));
+                }
+            }
+            Feedback::GripperTeachParams(p) => {
+                assert_eq!(f(p.teach_stroke_percent.into()), num(v, "teaching_range_per"));
+                assert_eq!(f(p.max_stroke_mm.into()), num(v, "max_range_config"));
+                assert_eq!(f(p.teach_friction.into()), num(v, "teaching_friction"));
+            }
             Feedback::FirmwareChunk(_) => panic!("no firmware case expected here"),
         }
+    }
+    for id in [0x478, 0x47B, 0x47E] {
+        assert!(g.decode.iter().any(|c| c.id == id && !c.sdk_dropped), "no golden reply 0x{id:03X}");
     }
     let bytes: Vec<u8> = g.firmware.chunks.iter().flat_map(|c| unhex(c)).collect();
     for c in &g.firmware.chunks {
@@ -378,7 +448,48 @@ fn command() -> impl Strategy<Value = Command> {
         ),
         Just(Command::FirmwareQuery),
     ];
-    prop_oneof![motion1, motion2, pairs, gripper, mit, config]
+    let settings =
+        prop_oneof![
+            pick(MoveCPoint::ALL).prop_map(|point| Command::MoveCPoint { point }),
+            pick(MasterHomeMode::ALL).prop_map(|mode| Command::MasterArmHome { mode }),
+            (1u8..=6, any::<i16>(), any::<i16>(), prop_oneof![0u16..=3000, Just(0x7FFF)]).prop_map(
+                |(motor, max_angle_ddeg, min_angle_ddeg, max_speed_raw)| Command::MotorLimitsSet {
+                    motor,
+                    max_angle_ddeg,
+                    min_angle_ddeg,
+                    max_speed_raw
+                }
+            ),
+            (
+                pick(ParamQuery::ALL),
+                pick(ParamReset::ALL),
+                pick(PeriodicFeedback48x::ALL),
+                any::<bool>(),
+                pick(EndLoad::ALL)
+            )
+                .prop_map(|(query, reset, feedback_48x, end_load_valid, end_load)| {
+                    Command::ParamQueryConfig { query, reset, feedback_48x, end_load_valid, end_load }
+                }),
+            end_vel_acc().prop_map(Command::EndVelAccSet),
+            proptest::array::uniform6(0u8..=8).prop_map(|levels| Command::CollisionLevelsSet { levels }),
+            (100u8..=200, proptest::sample::select(&[0u8, 70, 100][..]), 1u8..=10).prop_map(|(a, b, c)| {
+                Command::GripperTeachParamsSet(GripperTeachParams {
+                    teach_stroke_percent: a,
+                    max_stroke_mm: b,
+                    teach_friction: c,
+                })
+            }),
+        ];
+    prop_oneof![motion1, motion2, pairs, gripper, mit, config, settings]
+}
+
+fn end_vel_acc() -> impl Strategy<Value = EndVelAcc> {
+    (any::<u16>(), any::<u16>(), any::<u16>(), any::<u16>()).prop_map(|(a, b, c, d)| EndVelAcc {
+        max_linear_vel_mm_s: a,
+        max_angular_vel_mrad_s: b,
+        max_linear_acc_mm_s2: c,
+        max_angular_acc_mrad_s2: d,
+    })
 }
 
 fn feedback() -> impl Strategy<Value = Feedback> {
@@ -452,6 +563,11 @@ fn feedback() -> impl Strategy<Value = Feedback> {
         (any::<u8>(), any::<u8>())
             .prop_map(|(instruction_index, zero_set_ok)| Feedback::SetAck { instruction_index, zero_set_ok }),
         any::<[u8; 8]>().prop_map(Feedback::FirmwareChunk),
+        end_vel_acc().prop_map(Feedback::EndVelAccParams),
+        proptest::array::uniform6(0u8..=8).prop_map(|levels| Feedback::CollisionLevels { levels }),
+        (any::<u8>(), any::<u8>(), any::<u8>()).prop_map(|(a, b, c)| Feedback::GripperTeachParams(
+            GripperTeachParams { teach_stroke_percent: a, max_stroke_mm: b, teach_friction: c }
+        )),
         command()
             .prop_filter("leader ids", |c| matches!(
                 c,
