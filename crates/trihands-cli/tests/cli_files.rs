@@ -38,7 +38,8 @@ fn hidden(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-const TRAIN: [&str; 10] = ["policy", "train-synthetic", "--steps", "1", "--batch", "2", "--ckpt-every", "0", "--val-every", "0"];
+const TRAIN: [&str; 10] =
+    ["policy", "train-synthetic", "--steps", "1", "--batch", "2", "--ckpt-every", "0", "--val-every", "0"];
 
 fn train(out: &Path, extra: &[&str]) -> Output {
     let mut args: Vec<&str> = TRAIN.to_vec();

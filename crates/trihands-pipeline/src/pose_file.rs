@@ -81,10 +81,8 @@ mod tests {
 
     #[test]
     fn poses_round_trip_and_bad_conventions_are_refused() {
-        let pose = Pose::from_parts(
-            Translation3::new(0.1, -0.2, 0.3),
-            UnitQuaternion::from_euler_angles(0.3, -0.5, 1.1),
-        );
+        let pose =
+            Pose::from_parts(Translation3::new(0.1, -0.2, 0.3), UnitQuaternion::from_euler_angles(0.3, -0.5, 1.1));
         let back = PoseFile::from_pose(&pose).pose().unwrap();
         assert!((back.to_homogeneous() - pose.to_homogeneous()).amax() < 1e-15);
         let m = pose.to_homogeneous();

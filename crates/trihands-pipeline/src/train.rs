@@ -398,7 +398,10 @@ fn check_out(out: &Path, existing: Existing) -> Result<Option<RunFile>> {
     }
     let run_path = out.join(RUN_FILE);
     let run: RunFile = read_json(&run_path).map_err(|_| {
-        PipelineError::input(out, format!("it is not empty and has no readable {RUN_FILE}: not a trihands training run; nothing was changed"))
+        PipelineError::input(
+            out,
+            format!("it is not empty and has no readable {RUN_FILE}: not a trihands training run; nothing was changed"),
+        )
     })?;
     if run.format != RUN_FORMAT {
         return Err(PipelineError::input(&run_path, format!("format {:?}, not {RUN_FORMAT:?}", run.format)));
@@ -469,7 +472,12 @@ pub fn train(
         Some(run) => (Trainer::resume(&out.join(LAST_DIR), &device)?, run.best),
         None => {
             clear_run(out)?;
-            let t = Trainer::new(policy_config.clone(), config.train.clone(), PolicyStats::identity(&policy_config), &device)?;
+            let t = Trainer::new(
+                policy_config.clone(),
+                config.train.clone(),
+                PolicyStats::identity(&policy_config),
+                &device,
+            )?;
             (t, None)
         }
     };
@@ -517,10 +525,7 @@ pub fn train(
     write_validation_log(&out.join("validation.csv"), &val_log)?;
     Ok(TrainReport {
         out: out.to_path_buf(),
-        samples: (
-            robot.iter().map(|s| s.train.len).sum(),
-            human.iter().map(|s| s.train.len).sum(),
-        ),
+        samples: (robot.iter().map(|s| s.train.len).sum(), human.iter().map(|s| s.train.len).sum()),
         validation_samples: robot.iter().filter_map(|s| s.validation.as_ref()).map(|d| d.len).sum(),
         best: best.unwrap_or((trainer.step, f64::NAN)),
         history: trainer.history.clone(),

@@ -5,10 +5,10 @@
 
 use std::path::Path;
 
-pub use trihands_triangulation::batch::{RunOptions, RunSummary, Shard, TakeRun, TakeStatus};
-pub use trihands_triangulation::pipeline::TakeConfig;
 use trihands_triangulation::batch::run_takes_with;
+pub use trihands_triangulation::batch::{RunOptions, RunSummary, Shard, TakeRun, TakeStatus};
 use trihands_triangulation::io::expand_inputs;
+pub use trihands_triangulation::pipeline::TakeConfig;
 
 use crate::error::Result;
 

@@ -200,7 +200,10 @@ fn bad_configs_and_foreign_folders_are_refused_before_training() {
     // A missing training set names its path.
     let missing = config(vec![tmp.path().join("no-such-set")], Vec::new(), 2);
     let err = train(
-        &TrainStageConfig { train: trihands_policy::TrainConfig { cotrain: false, ..missing.train.clone() }, ..missing },
+        &TrainStageConfig {
+            train: trihands_policy::TrainConfig { cotrain: false, ..missing.train.clone() },
+            ..missing
+        },
         &tmp.path().join("b"),
         Existing::Refuse,
         &mut |_| {},

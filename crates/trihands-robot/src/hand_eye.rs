@@ -250,7 +250,7 @@ fn check_motions<'a>(motions: impl Iterator<Item = &'a Motion>) -> Result<f64, H
     eig.sort_by(|a, b| b.total_cmp(a));
     let (l1, l2) = (eig.first().copied().unwrap_or(0.0), eig.get(1).copied().unwrap_or(0.0));
     let spread = if l1 > 0.0 { 2.0 * (l2.max(0.0) / l1).sqrt().atan() } else { 0.0 };
-    if rotating < 2 || !(spread >= MIN_AXIS_SPREAD_DEG.to_radians()) {
+    if rotating < 2 || spread.is_nan() || spread < MIN_AXIS_SPREAD_DEG.to_radians() {
         return Err(HandEyeError::DegenerateMotion { motions: count, rotating, spread_deg: spread.to_degrees() });
     }
     Ok(spread)
@@ -278,7 +278,7 @@ fn least_squares(a: DMatrix<f64>, b: DVector<f64>) -> Result<Vector3<f64>, HandE
     let (r, rhs) = (qr.r(), qr.q().transpose() * b);
     let r = Matrix3::from_fn(|i, j| r[(i, j)]);
     let rhs = Vector3::new(rhs[0], rhs[1], rhs[2]);
-    if (0..3).any(|i| !(r[(i, i)].abs() > 1e-12 * scale)) {
+    if (0..3).any(|i| r[(i, i)].is_nan() || r[(i, i)].abs() <= 1e-12 * scale) {
         return Err(HandEyeError::Numerical("the linear system is rank-deficient".into()));
     }
     let v = r.solve_upper_triangular(&rhs).unwrap_or_else(|| Vector3::repeat(f64::NAN));
@@ -319,7 +319,7 @@ fn park_rotation(motions: &[Motion]) -> Result<UnitQuaternion<f64>, HandEyeError
     let mut singular: Vec<(f64, usize)> = svd.singular_values.iter().copied().zip(0..).collect();
     singular.sort_by(|a, b| b.0.total_cmp(&a.0));
     let (largest, second) = (singular.first().map_or(0.0, |s| s.0), singular.get(1).map_or(0.0, |s| s.0));
-    if !(second > 1e-12 * largest) {
+    if second.is_nan() || second <= 1e-12 * largest {
         return Err(HandEyeError::Numerical(format!("Park–Martin's M has rank < 2 ({:?})", svd.singular_values)));
     }
     let v = v_t.transpose();

@@ -15,7 +15,10 @@ fn model() -> ArmModel {
     ArmModel::piper(ZeroConvention::V1_6_3).expect("model")
 }
 
-fn driver() -> (PiperDriver<RecordingBus<LockstepArm>, SimClock>, Arc<Mutex<Vec<CanFrame>>>) {
+type Driver = PiperDriver<RecordingBus<LockstepArm>, SimClock>;
+type Log = Arc<Mutex<Vec<CanFrame>>>;
+
+fn driver() -> (Driver, Log) {
     let clock = SimClock::new();
     let bus = RecordingBus::new(LockstepArm::new(SimulatedPiper::new(model(), SimConfig::default()), clock.clone()));
     let log = bus.log();

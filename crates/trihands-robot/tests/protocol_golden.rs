@@ -448,38 +448,37 @@ fn command() -> impl Strategy<Value = Command> {
         ),
         Just(Command::FirmwareQuery),
     ];
-    let settings =
-        prop_oneof![
-            pick(MoveCPoint::ALL).prop_map(|point| Command::MoveCPoint { point }),
-            pick(MasterHomeMode::ALL).prop_map(|mode| Command::MasterArmHome { mode }),
-            (1u8..=6, any::<i16>(), any::<i16>(), prop_oneof![0u16..=3000, Just(0x7FFF)]).prop_map(
-                |(motor, max_angle_ddeg, min_angle_ddeg, max_speed_raw)| Command::MotorLimitsSet {
-                    motor,
-                    max_angle_ddeg,
-                    min_angle_ddeg,
-                    max_speed_raw
-                }
-            ),
-            (
-                pick(ParamQuery::ALL),
-                pick(ParamReset::ALL),
-                pick(PeriodicFeedback48x::ALL),
-                any::<bool>(),
-                pick(EndLoad::ALL)
-            )
-                .prop_map(|(query, reset, feedback_48x, end_load_valid, end_load)| {
-                    Command::ParamQueryConfig { query, reset, feedback_48x, end_load_valid, end_load }
-                }),
-            end_vel_acc().prop_map(Command::EndVelAccSet),
-            proptest::array::uniform6(0u8..=8).prop_map(|levels| Command::CollisionLevelsSet { levels }),
-            (100u8..=200, proptest::sample::select(&[0u8, 70, 100][..]), 1u8..=10).prop_map(|(a, b, c)| {
-                Command::GripperTeachParamsSet(GripperTeachParams {
-                    teach_stroke_percent: a,
-                    max_stroke_mm: b,
-                    teach_friction: c,
-                })
+    let settings = prop_oneof![
+        pick(MoveCPoint::ALL).prop_map(|point| Command::MoveCPoint { point }),
+        pick(MasterHomeMode::ALL).prop_map(|mode| Command::MasterArmHome { mode }),
+        (1u8..=6, any::<i16>(), any::<i16>(), prop_oneof![0u16..=3000, Just(0x7FFF)]).prop_map(
+            |(motor, max_angle_ddeg, min_angle_ddeg, max_speed_raw)| Command::MotorLimitsSet {
+                motor,
+                max_angle_ddeg,
+                min_angle_ddeg,
+                max_speed_raw
+            }
+        ),
+        (
+            pick(ParamQuery::ALL),
+            pick(ParamReset::ALL),
+            pick(PeriodicFeedback48x::ALL),
+            any::<bool>(),
+            pick(EndLoad::ALL)
+        )
+            .prop_map(|(query, reset, feedback_48x, end_load_valid, end_load)| {
+                Command::ParamQueryConfig { query, reset, feedback_48x, end_load_valid, end_load }
             }),
-        ];
+        end_vel_acc().prop_map(Command::EndVelAccSet),
+        proptest::array::uniform6(0u8..=8).prop_map(|levels| Command::CollisionLevelsSet { levels }),
+        (100u8..=200, proptest::sample::select(&[0u8, 70, 100][..]), 1u8..=10).prop_map(|(a, b, c)| {
+            Command::GripperTeachParamsSet(GripperTeachParams {
+                teach_stroke_percent: a,
+                max_stroke_mm: b,
+                teach_friction: c,
+            })
+        }),
+    ];
     prop_oneof![motion1, motion2, pairs, gripper, mit, config, settings]
 }
 

@@ -51,7 +51,9 @@ pub enum PolicyCommand {
     /// (resumable), `best/` (the lowest validation loss on held-out robot episodes), loss.csv, validation.csv,
     /// loss.png. Settings come from --config (JSON or TOML; `--print-config` writes every default) and the
     /// flags below, which override it.
-    #[command(after_help = "Example:\n  trihands policy train --robot sets/robot --human sets/human --out runs/cotrained --steps 10000\n  trihands policy train --print-config > train.json   # edit, then: trihands policy train --config train.json --out runs/a\n\n--out must be absent, empty, or a run this command wrote (replaced only with --force, continued with --resume). A second run with the same --out while one runs is refused.")]
+    #[command(
+        after_help = "Example:\n  trihands policy train --robot sets/robot --human sets/human --out runs/cotrained --steps 10000\n  trihands policy train --print-config > train.json   # edit, then: trihands policy train --config train.json --out runs/a\n\n--out must be absent, empty, or a run this command wrote (replaced only with --force, continued with --resume). A second run with the same --out while one runs is refused."
+    )]
     Train(TrainArgs),
     /// Train on the built-in synthetic imitation task (cotraining unless --robot-only), writing checkpoints.
     ///
@@ -273,13 +275,19 @@ pub fn run(args: &PolicyArgs) -> anyhow::Result<()> {
             device,
             ..
         } => {
-            let config = ActConfig { robot_set: *robot_set, seed: *seed, zero_noise: *zero_noise, device: device.clone() };
+            let config =
+                ActConfig { robot_set: *robot_set, seed: *seed, zero_noise: *zero_noise, device: device.clone() };
             let chunk = act_on_file(checkpoint, obs, &config)?;
             let text = serde_json::to_string_pretty(&chunk)? + "\n";
             match chunk_out {
                 Some(path) => {
                     super::write_atomic(path, text.as_bytes())?;
-                    eprintln!("{} steps ({} executed) written to {}", chunk.steps.len(), chunk.steps.iter().filter(|s| s.executed).count(), path.display());
+                    eprintln!(
+                        "{} steps ({} executed) written to {}",
+                        chunk.steps.len(),
+                        chunk.steps.iter().filter(|s| s.executed).count(),
+                        path.display()
+                    );
                 }
                 None => print!("{text}"),
             }
@@ -501,7 +509,11 @@ fn train_sets(a: &TrainArgs) -> anyhow::Result<()> {
         report.samples.0,
         report.samples.1,
         report.validation_samples,
-        if loss.is_finite() { format!(" (validation loss {loss:.4})") } else { " (no validation: the final weights)".into() },
+        if loss.is_finite() {
+            format!(" (validation loss {loss:.4})")
+        } else {
+            " (no validation: the final weights)".into()
+        },
         out.display()
     );
     Ok(())

@@ -1,7 +1,25 @@
 //! `trihands robot`: Piper kinematics (fk, ik), replaying recorded action chunks on the simulated arm or
-//! a real bus, and monitoring the arm's feedback.
+//! a real bus, monitoring the arm's feedback, reading and setting its joint limits and speeds (with
+//! confirmation), and hand-eye calibration from a pairs file.
+//!
+//! # Pairs file of `calibrate-hand-eye`
+//! JSON written by any board detector, lengths in metres, angles in radians:
+//! ```json
+//! {"pairs": [
+//!   {"joints_rad": [0.1, 1.2, -1.0, 0.2, 0.5, 0.0],
+//!    "camera_from_target": {"translation": [0.02, -0.01, 0.45], "rotation_xyzw": [1.0, 0.0, 0.0, 0.0]}},
+//!   {"base_from_gripper": {"translation": [0.3, 0.0, 0.3], "rotation_xyzw": [0.0, 1.0, 0.0, 0.0]},
+//!    "camera_from_target": {"matrix": [[1, 0, 0, 0.02], [0, -1, 0, -0.01], [0, 0, -1, 0.45], [0, 0, 0, 1]]}}
+//! ]}
+//! ```
+//! Each pair gives either the six joint angles (the gripper pose is then the flange, `link6`, by
+//! trihands' Piper model with `--zero`) or the gripper pose itself, and the target's pose in the camera;
+//! poses are in the pose-file format of `trihands_pipeline::pose_file` (`translation` + `rotation_xyzw`, or
+//! `matrix`). The output (`--out`) is a pose file: `base_from_camera` for `--mode eye-to-hand` (what
+//! `dataset import-robot --base-from-camera` reads), `gripper_from_camera` (flange frame) for `eye-in-hand`.
 
-use std::path::PathBuf;
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -9,10 +27,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Translation3, UnitQuaternion};
 use trihands_geometry::Pose;
 use trihands_geometry::rotation::{piper_euler_from_rotation, rotation_from_piper_euler};
+use trihands_pipeline::pose_file::PoseFile;
+use trihands_robot::arm_config::{JointConfigReport, JointLimitChange};
 use trihands_robot::bus::{CanBus, open_socketcan};
 use trihands_robot::clock::{Clock, SimClock, SystemClock};
 use trihands_robot::driver::{DriverConfig, PiperDriver, ReplayLimits, load_replay, validate_replay};
 use trihands_robot::executor::{ChunkExecutor, ExecutorConfig, ReplayFile, demo_base_from_camera, demo_replay};
+use trihands_robot::hand_eye::{HandEyeCalibration, HandEyeMethod, HandEyeMode, HandEyePair, calibrate_hand_eye};
 use trihands_robot::kinematics::{HOME, READY};
 use trihands_robot::sim::{LockstepArm, SimConfig, SimulatedPiper, spawn_realtime};
 use trihands_robot::{ArmModel, IkConfig, Joints, SafetyEnvelope, ZeroConvention, solve_tcp};
@@ -121,6 +142,107 @@ enum RobotCommand {
         #[arg(long, default_value_t = 2.0, value_parser = f64_in(0.0, true, 86_400.0))]
         seconds: f64,
     },
+    /// Read or set the arm's stored joint limits, max joint speeds and accelerations (the motors stay
+    /// disabled). Changes are shown and need --yes or a typed "yes"; every change is read back.
+    Limits {
+        #[command(subcommand)]
+        action: LimitsAction,
+    },
+    /// Hand-eye calibration (AX = XB) from a pairs file (format in the module docs of this command:
+    /// `trihands robot calibrate-hand-eye --help`); prints residuals and writes the camera pose.
+    ///
+    /// Pairs file: {"pairs": [{"joints_rad": [6 values] | "base_from_gripper": POSE, "camera_from_target":
+    /// POSE}, ...]} with POSE = {"translation": [x, y, z], "rotation_xyzw": [x, y, z, w]} (m) or {"matrix":
+    /// 4×4 rows}. Joint angles go through trihands' Piper model (--zero) to the flange (link6) pose.
+    CalibrateHandEye {
+        /// The pairs file (JSON).
+        #[arg(long)]
+        pairs: PathBuf,
+        /// eye-to-hand: static camera, target on the gripper, X = base_from_camera; eye-in-hand: camera on
+        /// the gripper, target fixed, X = gripper_from_camera (flange frame).
+        #[arg(long, value_enum)]
+        mode: CliHandEyeMode,
+        /// AX = XB solver (both as OpenCV's calibrateHandEye).
+        #[arg(long, value_enum)]
+        method: CliHandEyeMethod,
+        /// Firmware joint-zero convention, needed when pairs give joint angles.
+        #[arg(long, value_enum)]
+        zero: Option<Zero>,
+        /// Write X as a pose file here (an existing file is replaced only with --force and only if it is a
+        /// pose file).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing pose file at --out.
+        #[arg(long)]
+        force: bool,
+    },
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum CliHandEyeMode {
+    /// Static camera (e.g. ego), target on the gripper.
+    EyeToHand,
+    /// Camera on the gripper (wrist), target fixed.
+    EyeInHand,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum CliHandEyeMethod {
+    /// Tsai–Lenz.
+    Tsai,
+    /// Park–Martin.
+    Park,
+}
+
+#[derive(clap::Args, Debug)]
+struct ArmLink {
+    /// SocketCAN interface of a real arm (e.g. can0); default: the simulated arm (its changes do not persist).
+    #[arg(long)]
+    can: Option<String>,
+    /// How long to wait for the arm's replies (s).
+    #[arg(long, default_value_t = 0.5, value_parser = f64_in(0.0, true, 10.0))]
+    timeout: f64,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum LimitsAction {
+    /// Print every joint's stored limits, max speed and max acceleration, and the arm's end-effector
+    /// limits, collision levels and gripper parameters.
+    Show {
+        #[command(flatten)]
+        link: ArmLink,
+    },
+    /// Change one joint's limits / max speed / max acceleration (only the values given).
+    Set {
+        #[command(flatten)]
+        link: ArmLink,
+        /// Joint 1–6.
+        #[arg(long, value_parser = clap::value_parser!(u8).range(1..=6))]
+        joint: u8,
+        /// New lower angle limit (degrees, inside the SDK joint range).
+        #[arg(long, allow_hyphen_values = true, value_parser = finite)]
+        min_deg: Option<f64>,
+        /// New upper angle limit (degrees, inside the SDK joint range).
+        #[arg(long, allow_hyphen_values = true, value_parser = finite)]
+        max_deg: Option<f64>,
+        /// New max joint speed, raw 0–3000 (0.01 rad/s per AgileX support, 0.001 rad/s per the SDK text).
+        #[arg(long, value_parser = clap::value_parser!(u16).range(0..=3000))]
+        max_speed_raw: Option<u16>,
+        /// New max joint acceleration (0.01 rad/s², 0–500).
+        #[arg(long, value_parser = clap::value_parser!(u16).range(0..=500))]
+        max_accel: Option<u16>,
+        /// Write without asking.
+        #[arg(long)]
+        yes: bool,
+    },
+    /// Reset all joints' limits, speeds and accelerations to the firmware defaults.
+    Reset {
+        #[command(flatten)]
+        link: ArmLink,
+        /// Reset without asking.
+        #[arg(long)]
+        yes: bool,
+    },
 }
 
 fn joints(v: &[f64]) -> anyhow::Result<Joints> {
@@ -220,6 +342,61 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
                 replay_on(PiperDriver::new(bus, clock, config), executor, &replay)
             }
         }
+        RobotCommand::Limits { action } => {
+            let (LimitsAction::Show { link } | LimitsAction::Set { link, .. } | LimitsAction::Reset { link, .. }) =
+                action;
+            let timeout = Duration::from_secs_f64(link.timeout);
+            match &link.can {
+                Some(name) => limits_on(
+                    PiperDriver::new(open_socketcan(name)?, SystemClock::new(), DriverConfig::default()),
+                    action,
+                    timeout,
+                ),
+                None => {
+                    println!("simulated arm (changes last only for this command)");
+                    let clock = SimClock::new();
+                    let arm = SimulatedPiper::new(ArmModel::piper(ZeroConvention::V1_6_3)?, SimConfig::default());
+                    let bus = LockstepArm::new(arm, clock.clone());
+                    limits_on(PiperDriver::new(bus, clock, DriverConfig::default()), action, timeout)
+                }
+            }
+        }
+        RobotCommand::CalibrateHandEye { pairs, mode, method, zero, out, force } => {
+            let pairs = read_pairs(pairs, *zero)?;
+            let mode = match mode {
+                CliHandEyeMode::EyeToHand => HandEyeMode::EyeToHand,
+                CliHandEyeMode::EyeInHand => HandEyeMode::EyeInHand,
+            };
+            let method = match method {
+                CliHandEyeMethod::Tsai => HandEyeMethod::Tsai,
+                CliHandEyeMethod::Park => HandEyeMethod::Park,
+            };
+            let cal = calibrate_hand_eye(&pairs, mode, method)?;
+            print_calibration(&cal);
+            if let Some(path) = out {
+                if path.exists() {
+                    let is_pose = std::fs::read_to_string(path)
+                        .ok()
+                        .and_then(|t| serde_json::from_str::<PoseFile>(&t).ok())
+                        .is_some_and(|p| p.pose().is_ok());
+                    if !(*force && is_pose) {
+                        bail!(
+                            "refusing to replace {}: {}",
+                            path.display(),
+                            if is_pose {
+                                "it exists (pass --force to replace this pose file)"
+                            } else {
+                                "it is not a pose file"
+                            }
+                        );
+                    }
+                }
+                let json = serde_json::to_string_pretty(&PoseFile::from_pose(&cal.x))?;
+                super::write_atomic(path, format!("{json}\n").as_bytes())?;
+                println!("wrote {}", path.display());
+            }
+            Ok(())
+        }
         RobotCommand::Monitor { model, can, seconds } => {
             let arm = model.model()?;
             let config = DriverConfig { expected_zero: Some(model.zero.into()), ..DriverConfig::default() };
@@ -234,6 +411,179 @@ pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
             }
         }
     }
+}
+
+/// A limits command on a driver; generic over the bus so the real and the simulated arm share it.
+fn limits_on<B: CanBus, C: Clock>(
+    mut driver: PiperDriver<B, C>,
+    action: &LimitsAction,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    match action {
+        LimitsAction::Show { .. } => {
+            print_joint_config(&driver.read_joint_config(timeout)?);
+            // Older firmware may not answer these queries: report it instead of failing.
+            match driver.read_end_vel_acc(timeout) {
+                Ok(e) => println!(
+                    "end effector: max linear vel {} mm/s, max angular vel {} mrad/s, max linear acc {} mm/s², max angular acc {} mrad/s²",
+                    e.max_linear_vel_mm_s, e.max_angular_vel_mrad_s, e.max_linear_acc_mm_s2, e.max_angular_acc_mrad_s2
+                ),
+                Err(e) => println!("end effector limits: {e}"),
+            }
+            match driver.read_collision_levels(timeout) {
+                Ok(l) => println!("collision levels (0 off … 8): {l:?}"),
+                Err(e) => println!("collision levels: {e}"),
+            }
+            match driver.read_gripper_teach_params(timeout) {
+                Ok(g) => println!(
+                    "gripper / teach pendant: stroke factor {} %, max stroke {} mm, friction {}",
+                    g.teach_stroke_percent, g.max_stroke_mm, g.teach_friction
+                ),
+                Err(e) => println!("gripper / teach pendant: {e}"),
+            }
+            Ok(())
+        }
+        LimitsAction::Set { joint, min_deg, max_deg, max_speed_raw, max_accel, yes, .. } => {
+            let change = JointLimitChange {
+                motor: *joint,
+                min_deg: *min_deg,
+                max_deg: *max_deg,
+                max_speed_raw: *max_speed_raw,
+                max_accel_centirad_s2: *max_accel,
+            };
+            change.validate()?;
+            let now = driver.read_joint_config(timeout)?;
+            let Some(cur) = now.get(usize::from(*joint) - 1) else { bail!("joint {joint}") };
+            println!("joint {joint} now:");
+            print_joint_config(std::slice::from_ref(cur));
+            let show = |v: Option<String>| v.unwrap_or_else(|| "unchanged".into());
+            println!(
+                "change: min {} deg, max {} deg, max speed raw {}, max accel {} (0.01 rad/s²)",
+                show(min_deg.map(|v| format!("{v:.1}"))),
+                show(max_deg.map(|v| format!("{v:.1}"))),
+                show(max_speed_raw.map(|v| v.to_string())),
+                show(max_accel.map(|v| v.to_string()))
+            );
+            confirm(*yes, &format!("write these limits to joint {joint}"))?;
+            let back = driver.write_joint_limits(&change, timeout)?;
+            println!("written; the arm now reports:");
+            print_joint_config(&back);
+            Ok(())
+        }
+        LimitsAction::Reset { yes, .. } => {
+            print_joint_config(&driver.read_joint_config(timeout)?);
+            confirm(*yes, "reset ALL joint limits, max speeds and accelerations to the firmware defaults")?;
+            let back = driver.reset_joint_limits(timeout)?;
+            println!("reset; the arm now reports:");
+            print_joint_config(&back);
+            Ok(())
+        }
+    }
+}
+
+/// Never silent: `--yes`, or a line "yes" on stdin after the prompt (a terminal or a pipe).
+fn confirm(yes: bool, what: &str) -> anyhow::Result<()> {
+    if yes {
+        return Ok(());
+    }
+    eprint!("{what}? Type 'yes' to confirm: ");
+    std::io::stderr().flush().ok();
+    let mut line = String::new();
+    std::io::stdin().lock().read_line(&mut line).context("reading the confirmation from stdin")?;
+    if line.trim() == "yes" { Ok(()) } else { bail!("not confirmed (pass --yes or type 'yes'); nothing was written") }
+}
+
+fn print_joint_config(joints: &[JointConfigReport]) {
+    println!("joint   min (deg)   max (deg)   max speed raw (= rad/s at 0.01 | 0.001)   max accel raw");
+    for j in joints {
+        println!(
+            "J{}   {:>9.1}   {:>9.1}   {:>6} ({:.2} | {:.3})   {:>6}",
+            j.motor,
+            f64::from(j.min_angle_ddeg) / 10.0,
+            f64::from(j.max_angle_ddeg) / 10.0,
+            j.max_speed_raw,
+            f64::from(j.max_speed_raw) * 0.01,
+            f64::from(j.max_speed_raw) * 0.001,
+            j.max_accel_raw
+        );
+    }
+}
+
+/// One pair of the pairs file.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PairRecord {
+    #[serde(default)]
+    joints_rad: Option<Vec<f64>>,
+    #[serde(default)]
+    base_from_gripper: Option<PoseFile>,
+    camera_from_target: PoseFile,
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PairsFile {
+    pairs: Vec<PairRecord>,
+}
+
+/// Reads the pairs file; errors name the file and the pair (0-based).
+fn read_pairs(path: &Path, zero: Option<Zero>) -> anyhow::Result<Vec<HandEyePair>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file: PairsFile =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a pairs file", path.display()))?;
+    let mut arm = None;
+    let mut out = Vec::with_capacity(file.pairs.len());
+    for (i, p) in file.pairs.iter().enumerate() {
+        let at = |m: String| anyhow::anyhow!("{}: pair {i}: {m}", path.display());
+        let base_from_gripper = match (&p.joints_rad, &p.base_from_gripper) {
+            (Some(q), None) => {
+                let q = joints(q).map_err(|e| at(e.to_string()))?;
+                if q.iter().any(|v| !v.is_finite()) {
+                    return Err(at("non-finite joint angle".into()));
+                }
+                if arm.is_none() {
+                    let Some(z) = zero else { return Err(at("joint angles need --zero".into())) };
+                    arm = Some(ArmModel::piper(z.into())?);
+                }
+                let Some(model) = arm.as_ref() else { return Err(at("no arm model".into())) };
+                if !model.within_limits(&q) {
+                    eprintln!("warning: {}: pair {i}: {q:?} is outside the joint limits", path.display());
+                }
+                model.base_from_flange(&q)
+            }
+            (None, Some(pose)) => pose.pose().map_err(|m| at(format!("base_from_gripper: {m}")))?,
+            _ => return Err(at("give exactly one of joints_rad and base_from_gripper".into())),
+        };
+        let camera_from_target = p.camera_from_target.pose().map_err(|m| at(format!("camera_from_target: {m}")))?;
+        out.push(HandEyePair { base_from_gripper, camera_from_target });
+    }
+    Ok(out)
+}
+
+fn print_calibration(c: &HandEyeCalibration) {
+    let name = match c.mode {
+        HandEyeMode::EyeToHand => ("base_from_camera", "gripper_from_target"),
+        HandEyeMode::EyeInHand => ("gripper_from_camera", "base_from_target"),
+    };
+    let q = c.x.rotation.coords;
+    let t = c.x.translation.vector;
+    println!(
+        "{:?} / {:?}: {} translation = ({:.6}, {:.6}, {:.6}) m, rotation_xyzw = ({:.6}, {:.6}, {:.6}, {:.6})",
+        c.mode, c.method, name.0, t.x, t.y, t.z, q.x, q.y, q.z, q.w
+    );
+    let f = c.fixed.translation.vector;
+    println!("{} (mean) translation = ({:.6}, {:.6}, {:.6}) m", name.1, f.x, f.y, f.z);
+    println!("pair   rotation residual (deg)   translation residual (mm)");
+    for (i, r) in c.residuals.iter().enumerate() {
+        println!("{i:>4}   {:>23.4}   {:>25.3}", r.rotation_rad.to_degrees(), r.translation_m * 1e3);
+    }
+    println!(
+        "RMS: rotation {:.4} deg, translation {:.3} mm over {} pairs; gripper rotation axes spread {:.1} deg",
+        c.rms_rotation_rad.to_degrees(),
+        c.rms_translation_m * 1e3,
+        c.residuals.len(),
+        c.axis_spread_rad.to_degrees()
+    );
 }
 
 /// Brings the arm up and replays `replay`. Everything that can be checked is checked before bring-up; after
