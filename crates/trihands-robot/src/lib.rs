@@ -32,6 +32,9 @@
 //!   IK accepted at 0.1 mm / 0.001 rad; the watchdog holds after 50 ms without feedback and disables the
 //!   motors after 250 ms. [`driver::PiperDriver::shutdown`] disables the motors (the arm drops): bring it
 //!   to a rest pose first.
+//! * Hand-eye calibration ([`hand_eye`]) follows OpenCV's `calibrateHandEye` (Tsai–Lenz, Park–Martin) and
+//!   refuses what OpenCV answers with garbage or the identity: fewer than 3 pairs, rotations about one axis.
+//!   The arm's stored limits and speeds ([`arm_config`]) are only written after validation and always read back.
 //! * The action-chunk type ([`executor::ActionChunk`]: camera-frame TCP poses + [`executor::Grasp`]) is
 //!   defined here, to be aligned with the dataset crate later.
 //!

@@ -95,7 +95,8 @@ fn results_equal_opencv_on_every_golden_set() {
             let ours = calibrate_hand_eye(&pairs, mode, method).unwrap_or_else(|e| panic!("{}: {e}", set.name));
             let r = Matrix3::from_fn(|i, j| cv.rotation[i][j]);
             let (dr, dt) = diff(&ours.x, &r, &Vector3::from(cv.translation));
-            assert!(dr < 1e-6 && dt < 1e-6, "{} {method:?}: rotation {dr:e}, translation {dt:e} from OpenCV", set.name);
+            // Acceptance is 1e-6; the solvers follow OpenCV step for step and agree to ~1e-14.
+            assert!(dr < 1e-9 && dt < 1e-9, "{} {method:?}: rotation {dr:e}, translation {dt:e} from OpenCV", set.name);
             let truth = set.truth.x.pose();
             let truth_r = truth.rotation.to_rotation_matrix().into_inner();
             let (tr, tt) = diff(&ours.x, &truth_r, &truth.translation.vector);

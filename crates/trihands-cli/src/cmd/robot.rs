@@ -148,8 +148,8 @@ enum RobotCommand {
         #[command(subcommand)]
         action: LimitsAction,
     },
-    /// Hand-eye calibration (AX = XB) from a pairs file (format in the module docs of this command:
-    /// `trihands robot calibrate-hand-eye --help`); prints residuals and writes the camera pose.
+    /// Hand-eye calibration (AX = XB) from a pairs file; prints per-pair and RMS residuals and writes the
+    /// camera pose.
     ///
     /// Pairs file: {"pairs": [{"joints_rad": [6 values] | "base_from_gripper": POSE, "camera_from_target":
     /// POSE}, ...]} with POSE = {"translation": [x, y, z], "rotation_xyzw": [x, y, z, w]} (m) or {"matrix":
