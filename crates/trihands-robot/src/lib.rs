@@ -32,6 +32,9 @@
 //!   IK accepted at 0.1 mm / 0.001 rad; the watchdog holds after 50 ms without feedback and disables the
 //!   motors after 250 ms. [`driver::PiperDriver::shutdown`] disables the motors (the arm drops): bring it
 //!   to a rest pose first.
+//! * Hand-eye calibration ([`hand_eye`]) follows OpenCV's `calibrateHandEye` (Tsai–Lenz, Park–Martin) and
+//!   refuses what OpenCV answers with garbage or the identity: fewer than 3 pairs, rotations about one axis.
+//!   The arm's stored limits and speeds ([`arm_config`]) are only written after validation and always read back.
 //! * The action-chunk type ([`executor::ActionChunk`]: camera-frame TCP poses + [`executor::Grasp`]) is
 //!   defined here, to be aligned with the dataset crate later.
 //!
@@ -51,12 +54,14 @@
 //! assert!((reached.translation.vector - base_from_tcp.translation.vector).norm() < 1e-3);
 //! ```
 
+pub mod arm_config;
 pub mod bus;
 pub mod clock;
 pub mod collision;
 pub mod driver;
 pub mod error;
 pub mod executor;
+pub mod hand_eye;
 pub mod ik;
 pub mod kinematics;
 pub mod protocol;
@@ -69,6 +74,7 @@ pub use clock::{Clock, SimClock, SystemClock};
 pub use driver::{DriverConfig, PiperDriver};
 pub use error::{Result, RobotError};
 pub use executor::{ActionChunk, ActionStep, ChunkExecutor, EStop, ExecutorConfig, Grasp};
+pub use hand_eye::{HandEyeCalibration, HandEyeError, HandEyeMethod, HandEyeMode, HandEyePair, calibrate_hand_eye};
 pub use ik::{IkConfig, IkSolution, solve_tcp};
 pub use kinematics::{ArmModel, DOF, JointLimit, Joints, ZeroConvention};
 pub use protocol::{CanFrame, Command, Feedback, ProtocolError};
