@@ -92,6 +92,12 @@ fn ci(root: &Path) -> Result<()> {
         run_step(root, "cargo", &[&["clippy"][..], &video, &["--all-targets", "--", "-D", "warnings"]].concat())?;
         run_step(root, "cargo", &[&["test"][..], &video].concat())?;
     }
+    // The real-data chain with mp4 videos (fixture → triangulate → mano fit → build-human → import-robot); the
+    // frames-folder path of the same test runs in the workspace tests above.
+    if deps::package_has_feature(root, "trihands-cli", "video")? {
+        run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
+        run_step(root, "cargo", &["test", "-p", "trihands-cli", "--features", "video", "--test", "cli_chain"])?;
+    }
     eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
     Ok(())
 }

@@ -34,6 +34,8 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Experiments: the cotraining comparison with several seeds, paired episodes and bootstrap intervals.
     Experiment(cmd::experiment::ExperimentArgs),
+    /// Write the synthetic world in the layouts of real data (a raw Ego-Exo4D take, a joint-space Piper dataset).
+    Fixture(cmd::fixture::FixtureArgs),
     /// One training run of a comparison (started by `demo` and `experiment`, one process per run).
     #[command(hide = true)]
     TrainWorker(cmd::worker::WorkerArgs),
@@ -52,6 +54,7 @@ fn main() -> anyhow::Result<()> {
         Command::Robot(args) => cmd::robot::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Experiment(args) => cmd::experiment::run(args),
+        Command::Fixture(args) => cmd::fixture::run(args),
         Command::TrainWorker(args) => cmd::worker::run(args),
     }
 }

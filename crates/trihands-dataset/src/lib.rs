@@ -23,6 +23,7 @@
 //!   v3.0 atomically (temp directory + rename) in the shape lerobot 0.4.4 loads.
 //! * [`video`]: LeRobot `video` features located by lerobot's timestamp rule and decoded to RGB8 with FFmpeg
 //!   (crate feature `video`; without it the decoders return a typed `Unsupported` error).
+//! * [`video_write`]: mp4 encoding (lerobot's libsvtav1, else libx264 or mpeg4) and v3.0 writes with video features.
 //! * [`trainset`]: the training-set columns both embodiments share (`action.chunk` flattened `H·D`), plus
 //!   `meta/trihands.json` and `meta/trihands_stats.json`.
 //! * [`image`]: decode → optional undistortion → square crop → resize (224) → seeded colour jitter.
@@ -42,6 +43,7 @@ pub mod sampler;
 pub mod stats;
 pub mod trainset;
 pub mod video;
+pub mod video_write;
 
 pub use action::{ActionSpace, Grasp, RotationRepr};
 pub use chunk::{ChunkConfig, ChunkEnd, Chunks};

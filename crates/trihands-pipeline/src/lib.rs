@@ -16,5 +16,6 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod human;
 
 pub use error::{PipelineError, Result};

@@ -9,6 +9,8 @@
 //! * [`human`]: a scripted MANO hand, a moving head, exo cameras and detector-like 2-D keypoints;
 //! * [`robot`]: the Piper expert (LeRobot v3.0 demonstrations) and closed-loop execution on the simulated
 //!   CAN arm;
+//! * [`real_layout`]: one human take in the raw Ego-Exo4D layout and a joint-space Piper dataset (LeRobot
+//!   v3.0), the inputs of the real-data stages;
 //! * [`stats`] and [`rollout`]: the paper's evaluation statistics and rollout logs.
 //!
 //! This crate never depends on the policy (or burn): closed-loop evaluation takes any [`robot::Controller`].
@@ -18,6 +20,7 @@ pub mod error;
 pub mod human;
 pub mod motion;
 pub mod overlay;
+pub mod real_layout;
 pub mod render;
 pub mod robot;
 pub mod rollout;

@@ -14,6 +14,7 @@ use trihands_dataset::trainset::{
     BuildConfig, HumanEpisodesFile, ReachGuard, RobotImportConfig, TrainSet, build_human_guarded,
     chunk_stats_accumulator, embodiment_label, import_robot, shard_stats,
 };
+use trihands_pipeline::human::{EgoFrames, HumanBuildConfig, HumanInputs, ImageStorage, build_human_stage};
 
 /// Arguments of `trihands dataset`.
 #[derive(clap::Args, Debug)]
@@ -29,6 +30,14 @@ enum RotationArg {
     SixD,
     /// All 9 matrix entries.
     Matrix9,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum ImagesArg {
+    /// PNG bytes in the data parquet.
+    Png,
+    /// One mp4 per episode (a LeRobot video feature).
+    Video,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -114,14 +123,49 @@ fn scaling(s: ScalingArg) -> Scaling {
 #[derive(Subcommand, Debug)]
 enum DatasetCommand {
     /// Build a human training set (LeRobot v3.0) from a human-episodes JSON file
-    /// (`{"fps": 30, "episodes": [{"task", "camera_from_tool": [[x,y,z,qw,qx,qy,qz]…], "world_from_camera": […]}]}`).
+    /// (`{"fps": 30, "episodes": [{"task", "camera_from_tool": [[x,y,z,qw,qx,qy,qz]…], "world_from_camera": […]}]}`),
+    /// or from a take: the MANO fit's tool poses (--poses), the raw Ego-Exo4D take directory (--take) and its
+    /// ego video (--ego-video FILE.mp4 or --ego-frames DIR of frame_000000.png …), undistorted into the
+    /// extent-matched pinhole with the scale alignment recorded.
+    #[command(after_help = "From a take (trihands_pipeline::human): frame f of the ego video is take frame f (the \
+frame-aligned, upright Aria video at any uniform scale of the take's image_sizes). Frames without a tool pose or an \
+ego pose end an episode; runs shorter than min_episode_frames are dropped. z_human = the median wrist depth in the \
+ego camera (the triangulated wrist with --joints TRI.parquet, else the tool origin), z_robot = \
+z_human·(H_c/f_c)·(f_s/H_s); both go to meta/trihands.json (source.scale_alignment). Settings (image size, robot \
+camera, interpolation, images png|video, hand, task, chunking, normalisation) come from --config FILE (JSON; \
+--print-config writes every field with its default; a partial file keeps the defaults of what it omits); \
+--rotation/--horizon/--end/--outliers/--scaling apply to --input only.")]
     BuildHuman {
         /// Human-episodes JSON.
+        #[arg(long, required_unless_present_any = ["poses", "print_config"], conflicts_with = "poses")]
+        input: Option<PathBuf>,
+        /// The MANO fit parquet of `mano fit` (tool poses in the ego camera frame).
+        #[arg(long, requires = "take")]
+        poses: Option<PathBuf>,
+        /// The raw Ego-Exo4D take directory (egoexo_take.json) the poses were fitted on.
+        #[arg(long, requires = "poses")]
+        take: Option<PathBuf>,
+        /// The ego video (mp4; needs a build with the `video` feature).
+        #[arg(long, requires = "poses", conflicts_with = "ego_frames", required_unless_present_any = ["ego_frames", "input", "print_config"])]
+        ego_video: Option<PathBuf>,
+        /// A folder of the ego frames, frame_000000.png, frame_000001.png, … (take frame numbers).
+        #[arg(long, requires = "poses")]
+        ego_frames: Option<PathBuf>,
+        /// The take's triangulation parquet, for the wrist depth of the scale alignment.
+        #[arg(long, requires = "poses")]
+        joints: Option<PathBuf>,
+        /// Store the frames as PNG image columns or as mp4 video features (overrides the config's `images`).
+        #[arg(long, value_enum)]
+        images: Option<ImagesArg>,
+        /// Settings file for the take input (JSON, see below).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Print the take input's settings (the defaults, or --config's) as JSON and exit.
         #[arg(long)]
-        input: PathBuf,
+        print_config: bool,
         /// Output dataset directory (must not exist).
-        #[arg(long)]
-        out: PathBuf,
+        #[arg(long, required_unless_present = "print_config")]
+        out: Option<PathBuf>,
         /// Reach guard: frames whose tool lies farther than this from the head (ego camera), in metres, are
         /// reported as implausible (0.1 to 10).
         #[arg(long, default_value_t = 1.2, value_parser = super::limits::f64_in(0.1, false, 10.0))]
@@ -385,7 +429,78 @@ fn write_stats(file: &StatsFile, out: Option<&std::path::Path>) -> anyhow::Resul
 /// Runs `trihands dataset`.
 pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
     match &args.command {
-        DatasetCommand::BuildHuman { input, out, max_reach_m, refuse_out_of_reach, opts } => {
+        DatasetCommand::BuildHuman {
+            input,
+            poses,
+            take,
+            ego_video,
+            ego_frames,
+            joints,
+            images,
+            config,
+            print_config,
+            out,
+            max_reach_m,
+            refuse_out_of_reach,
+            opts,
+        } => {
+            if *print_config || poses.is_some() {
+                let mut cfg = match config {
+                    Some(p) => HumanBuildConfig::load(p)?,
+                    None => HumanBuildConfig::default(),
+                };
+                if let Some(images) = images {
+                    cfg.images = match images {
+                        ImagesArg::Png => ImageStorage::Png,
+                        ImagesArg::Video => ImageStorage::Video,
+                    };
+                }
+                if *print_config {
+                    println!("{}", serde_json::to_string_pretty(&cfg)?);
+                    return Ok(());
+                }
+                let (Some(poses), Some(take), Some(out)) = (poses, take, out) else {
+                    anyhow::bail!("--poses needs --take and --out");
+                };
+                let ego = match (ego_video, ego_frames) {
+                    (Some(v), _) => EgoFrames::Video(v.clone()),
+                    (None, Some(d)) => EgoFrames::Folder(d.clone()),
+                    (None, None) => anyhow::bail!("--poses needs --ego-video FILE or --ego-frames DIR"),
+                };
+                let inputs = HumanInputs { poses: poses.clone(), take: take.clone(), ego, joints: joints.clone() };
+                let pb = progress(0, "build-human frames");
+                let report = build_human_stage(&inputs, &cfg, out, &mut |p| {
+                    pb.set_length(p.total as u64);
+                    pb.set_position(p.done as u64);
+                })
+                .with_context(|| format!("building {}", out.display()))?;
+                pb.finish_and_clear();
+                let a = &report.scale_alignment;
+                println!(
+                    "{}: {} episodes, {} samples ({} of {} usable frames; {} short runs dropped); images {:?} \
+                     {}×{} from {}×{}; z_human {:.3} m ({}, {} frames) → z_robot {:.3} m (×{:.4})",
+                    out.display(),
+                    report.episodes,
+                    report.samples,
+                    report.episode_frames,
+                    report.usable_frames,
+                    report.dropped_runs,
+                    report.images,
+                    a.human_pinhole.width,
+                    a.human_pinhole.height,
+                    report.source_size[0],
+                    report.source_size[1],
+                    a.z_human_m,
+                    a.depth_source,
+                    a.depth_frames,
+                    a.z_robot_m,
+                    a.depth_scale,
+                );
+                return Ok(());
+            }
+            let (Some(input), Some(out)) = (input, out) else {
+                anyhow::bail!("build-human needs --input FILE or --poses FILE, and --out DIR");
+            };
             let pb = progress(3, "build-human");
             let (fps, episodes) = HumanEpisodesFile::load(input)?;
             pb.inc(1);

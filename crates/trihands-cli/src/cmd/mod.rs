@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod demo;
 pub mod eval;
 pub mod experiment;
+pub mod fixture;
 pub mod joint_space;
 pub mod mano;
 pub mod plots;
