@@ -156,6 +156,34 @@ pub fn training_sets(root: &Path) -> TrainingSets {
         s(&human),
     ]);
     assert!(text.contains("z_human"), "{text}");
+    if !video {
+        // A missing frame is an error naming the file and the frame; nothing is written.
+        let frames_copy = root.join("frames_copy");
+        std::fs::create_dir_all(&frames_copy).unwrap();
+        for entry in std::fs::read_dir(&ego).unwrap() {
+            let p = entry.unwrap().path();
+            std::fs::copy(&p, frames_copy.join(p.file_name().unwrap())).unwrap();
+        }
+        std::fs::remove_file(frames_copy.join("frame_000030.png")).unwrap();
+        let broken = root.join("broken_set");
+        let out = trihands(&[
+            "dataset",
+            "build-human",
+            "--poses",
+            s(&fit),
+            "--take",
+            s(&take),
+            "--ego-frames",
+            s(&frames_copy),
+            "--config",
+            s(&config),
+            "--out",
+            s(&broken),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains("frame_000030.png") && err.contains("frame 30"), "{err}");
+        assert!(!broken.exists());
+    }
     let mut set = TrainSet::open(&human).unwrap();
     assert!(!set.is_empty());
     let episode_frames: usize = set.dataset.episodes.iter().map(|e| e.length).sum();

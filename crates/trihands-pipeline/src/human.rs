@@ -380,14 +380,7 @@ pub fn build_human_stage(
 
     // Runs of consecutive usable frames.
     let usable: Vec<u64> = tools.keys().copied().filter(|f| heads.contains_key(f)).collect();
-    let mut runs: Vec<Vec<u64>> = Vec::new();
-    for &f in &usable {
-        match runs.last_mut() {
-            Some(run) if run.last().is_some_and(|&l| l + 1 == f) => run.push(f),
-            _ => runs.push(vec![f]),
-        }
-    }
-    let (kept, dropped): (Vec<_>, Vec<_>) = runs.into_iter().partition(|r| r.len() >= config.min_episode_frames);
+    let (kept, dropped) = consecutive_runs(&usable, config.min_episode_frames);
     if kept.is_empty() {
         return Err(PipelineError::input(
             &inputs.poses,
@@ -501,6 +494,19 @@ pub fn build_human_stage(
     })
 }
 
+/// Splits ascending frame numbers into runs of consecutive frames (a missing frame ends a run), and the runs into
+/// those of at least `min_len` frames and the shorter ones.
+pub fn consecutive_runs(frames: &[u64], min_len: usize) -> (Vec<Vec<u64>>, Vec<Vec<u64>>) {
+    let mut runs: Vec<Vec<u64>> = Vec::new();
+    for &f in frames {
+        match runs.last_mut() {
+            Some(run) if run.last().is_some_and(|&l| l + 1 == f) => run.push(f),
+            _ => runs.push(vec![f]),
+        }
+    }
+    runs.into_iter().partition(|r| r.len() >= min_len)
+}
+
 /// The wrist depths of the used frames: the triangulated wrist (joint 0, ego camera) when the triangulation
 /// parquet is given, else the tool frame's origin.
 fn wrist_depths(
@@ -575,6 +581,15 @@ impl<'a> FrameSource<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_missing_frame_ends_an_episode_and_short_runs_are_dropped() {
+        let frames = [0, 1, 2, 3, 5, 6, 9, 10, 11, 12, 13];
+        let (kept, dropped) = consecutive_runs(&frames, 3);
+        assert_eq!(kept, vec![vec![0, 1, 2, 3], vec![9, 10, 11, 12, 13]]);
+        assert_eq!(dropped, vec![vec![5, 6]]);
+        assert_eq!(consecutive_runs(&[], 1), (vec![], vec![]));
+    }
 
     #[test]
     fn median_of_odd_and_even_counts() {

@@ -9,7 +9,7 @@
 //! |---|---|---|
 //! | triangulate | a raw Ego-Exo4D take (`egoexo_take.json`, calibrations, detector keypoints) | triangulation parquet |
 //! | mano fit | triangulation parquet | MANO parameters, fit errors and camera-frame tool poses (parquet) |
-//! | build human | tool poses + the take's ego video | LeRobot v3.0 human training set |
+//! | build human ([`human`]) | tool poses + the take's ego calibration and video | LeRobot v3.0 human training set (extent-matched images, scale alignment) |
 //! | import robot | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
 //! | train | human and robot training sets | policy checkpoint |
 //! | act | checkpoint + observation files | an action chunk in robot units |

@@ -611,7 +611,7 @@ mod tests {
         assert_ne!(raw.camera, upright, "the file holds the sideways view");
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("online_calibration.jsonl");
-        std::fs::write(&path, online_calibration_line(123, -1, &[raw.clone()]).unwrap() + "\n").unwrap();
+        std::fs::write(&path, online_calibration_line(123, -1, std::slice::from_ref(&raw)).unwrap() + "\n").unwrap();
         let lines = read_online_calibrations(&path).unwrap();
         let read = lines[0].camera("camera-rgb").unwrap();
         assert_eq!(lines[0].tracking_timestamp_us, 123);
