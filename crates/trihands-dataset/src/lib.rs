@@ -25,6 +25,7 @@
 //!   (crate feature `video`; without it the decoders return a typed `Unsupported` error).
 //! * [`lazy`]: training sets opened without their images (parquet projection), image cells read on demand
 //!   by row (one selective read per row group), for the streaming loader.
+//! * [`video_write`]: mp4 encoding (lerobot's libsvtav1, else libx264 or mpeg4) and v3.0 writes with video features.
 //! * [`trainset`]: the training-set columns both embodiments share (`action.chunk` flattened `H·D`), plus
 //!   `meta/trihands.json` and `meta/trihands_stats.json`.
 //! * [`image`]: decode → optional undistortion → square crop → resize (224) → seeded colour jitter.
@@ -45,6 +46,7 @@ pub mod sampler;
 pub mod stats;
 pub mod trainset;
 pub mod video;
+pub mod video_write;
 
 pub use action::{ActionSpace, Grasp, RotationRepr};
 pub use chunk::{ChunkConfig, ChunkEnd, Chunks};

@@ -142,10 +142,12 @@ impl Default for TrainStageConfig {
                 ema_decay: 0.999,
                 ..TrainConfig::default()
             },
+            // The ego camera only: every robot set has one. A wrist camera and the gripper opening are named
+            // where a set has them (the demo's: `observation.images.wrist`, `observation.gripper`).
             robot_source: SourceConfig {
                 ego_key: "observation.images.head".into(),
-                wrist_key: Some("observation.images.wrist".into()),
-                gripper_key: Some("observation.gripper".into()),
+                wrist_key: None,
+                gripper_key: None,
                 relative_positions: true,
             },
             human_source: SourceConfig {

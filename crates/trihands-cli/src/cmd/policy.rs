@@ -420,6 +420,17 @@ pub struct TrainArgs {
     /// Train on robot data only (the other arm of every comparison).
     #[arg(long)]
     robot_only: bool,
+    /// Image feature of the robot sets' ego camera (default `observation.images.head`).
+    #[arg(long)]
+    ego_key: Option<String>,
+    /// Image feature of the robot sets' wrist camera (the demo's sets: `observation.images.wrist`); none by
+    /// default.
+    #[arg(long)]
+    wrist_key: Option<String>,
+    /// One-value feature with the robot's gripper opening as a fraction (the demo's sets:
+    /// `observation.gripper`); none by default.
+    #[arg(long)]
+    gripper_key: Option<String>,
     /// Policy architecture: `demo` (32² images), `tiny` (224²) or `paper`.
     #[arg(long, value_parser = ["demo", "tiny", "paper"])]
     preset: Option<String>,
@@ -474,6 +485,15 @@ fn resolve_train_config(a: &TrainArgs) -> anyhow::Result<TrainStageConfig> {
     }
     if a.robot_only {
         c.train.cotrain = false;
+    }
+    if let Some(k) = &a.ego_key {
+        c.robot_source.ego_key = k.clone();
+    }
+    if let Some(k) = &a.wrist_key {
+        c.robot_source.wrist_key = Some(k.clone());
+    }
+    if let Some(k) = &a.gripper_key {
+        c.robot_source.gripper_key = Some(k.clone());
     }
     if let Some(p) = &a.preset {
         c.preset = parse_named::<PolicyPreset>(p)?;
