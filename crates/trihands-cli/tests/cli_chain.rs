@@ -287,4 +287,61 @@ fn the_real_layout_runs_through_every_real_data_stage() {
     for p in [&sets.human, &sets.robot] {
         assert!(TrainSet::open(p).is_ok(), "{}", p.display());
     }
+
+    // policy train: both sets, from a config file (every other robot episode held out to select `best/`).
+    let config = root.path().join("train.json");
+    std::fs::write(&config, r#"{"validation": {"every_nth_episode": 2, "every_steps": 3}, "checkpoint_every": 3}"#)
+        .unwrap();
+    let printed = ok(&["policy", "train", "--config", s(&config), "--print-config", "toml"]);
+    assert!(printed.contains("every_nth_episode = 2") && printed.contains("[train]"), "{printed}");
+    let run = root.path().join("run");
+    let (robot, human) = (s(&sets.robot), s(&sets.human));
+    let args = ["policy", "train", "--config", s(&config), "--robot", robot, "--human", human, "--out", s(&run)];
+    let said = ok(&[&args[..], &["--steps", "6", "--batch", "4"]].concat());
+    assert!(said.contains("best/ holds step"), "{said}");
+    let run_file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("trihands_run.json")).unwrap()).unwrap();
+    assert_eq!(run_file["format"], "trihands-train-run");
+    let (best_step, best_loss) = (run_file["best"][0].as_u64().unwrap(), run_file["best"][1].as_f64().unwrap());
+    assert!([3, 6].contains(&best_step) && best_loss.is_finite(), "{run_file}");
+    let validation = std::fs::read_to_string(run.join("validation.csv")).unwrap();
+    assert_eq!(validation.lines().count(), 3, "a header and steps 3 and 6:\n{validation}");
+    for f in ["last/trihands_checkpoint.json", "best/training_data.json", "loss.csv", "loss.png"] {
+        assert!(run.join(f).is_file(), "{f}");
+    }
+    // A second run into it is refused; --resume of a finished run has nothing left to do.
+    let refused = String::from_utf8_lossy(&trihands(&[&args[..], &["--steps", "6"]].concat()).stderr).into_owned();
+    assert!(refused.contains("already holds a training run"), "{refused}");
+    ok(&[&args[..], &["--resume"]].concat());
+
+    // policy act: the robot set's first frame as the observation → one chunk in robot units.
+    let mut robot_set = TrainSet::open(&sets.robot).unwrap();
+    let head = ego_frames(&mut robot_set, "observation.images.head");
+    let obs_dir = root.path().join("obs");
+    std::fs::create_dir_all(&obs_dir).unwrap();
+    head[0].save(obs_dir.join("ego.png")).unwrap();
+    let state = f32_row(&robot_set.dataset, keys::STATE, 0);
+    let space = ActionSpace { rotation: RotationRepr::SixD };
+    let v: Vec<f64> = state.iter().map(|&x| f64::from(x)).collect();
+    let (tcp, _) = space.decode(&v).unwrap();
+    let (t, q) = (tcp.translation.vector, tcp.rotation.coords);
+    let obs = obs_dir.join("obs.json");
+    std::fs::write(
+        &obs,
+        serde_json::json!({"ego_image": "ego.png",
+            "camera_from_tcp": {"translation": [t.x, t.y, t.z], "rotation_xyzw": [q.x, q.y, q.z, q.w]}})
+        .to_string(),
+    )
+    .unwrap();
+    let chunk_path = root.path().join("chunk.json");
+    ok(&["policy", "act", "--checkpoint", s(&run), "--observation", s(&obs), "--chunk-out", s(&chunk_path)]);
+    let chunk: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&chunk_path).unwrap()).unwrap();
+    let steps = chunk["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 30);
+    assert_eq!(steps.iter().filter(|s| s["executed"] == true).count(), 25, "the demo preset executes 25");
+    for step in steps {
+        let p: Vec<f64> = serde_json::from_value(step["camera_from_tcp"]["translation"].clone()).unwrap();
+        assert!(p.iter().all(|x| x.is_finite()) && (p[2] - t.z).abs() < 2.0, "{step}");
+        assert!(["open", "close", "noop"].contains(&step["grasp"].as_str().unwrap()));
+    }
 }
