@@ -139,6 +139,7 @@ const TARGETS: &[(u32, &str, Goal)] = &[
     ),
     (4, "mano/ik_batch_1024", Goal::RateAtLeast(1_000.0)),
     (4, "mano/ik_batch_1024", Goal::RateTimes { reference: "mano/torch_adam_ik_fps", factor: 1.0 }),
+    (20, "mano/sequence_fit_1000", Goal::RateAtLeast(1_000.0)),
     (5, "dataset/chunks_stats", Goal::TimeBelowMs(60_000.0)),
     (5, "dataset/image_pipeline", Goal::RateAtLeast(200.0)),
     (

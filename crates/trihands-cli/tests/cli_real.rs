@@ -249,3 +249,64 @@ fn import_robot_turns_joint_space_recordings_into_camera_frame_tcp() {
     let help = ok(&["dataset", "import-robot", "--help"]);
     assert!(help.contains("--joints-key") && help.contains("rotation_xyzw"), "{help}");
 }
+
+/// `mano fit --sequence` on the triangulated take: the same rows and columns as the per-frame fit, one β per
+/// hand, stored errors that are the stored parameters' errors, and a smoother tool trajectory.
+#[test]
+fn mano_fit_sequence_shares_beta_and_smooths_the_tool_path() {
+    let root = tempfile::tempdir().expect("tmp");
+    let take = triangulated(root.path());
+    let input = read_take_parquet(&take).expect("the take parquet reads");
+    let per_frame = root.path().join("per_frame.parquet");
+    let sequence = root.path().join("sequence.parquet");
+    let both = ["--model", MODEL, "--left-model", MODEL, "--fit-shape"];
+    ok(&[&["mano", "fit", s(&take)][..], &both, &["--out", s(&per_frame)]].concat());
+    let text =
+        ok(&[&["mano", "fit", s(&take)][..], &both, &["--sequence", "--smoothness", "100", "--out", s(&sequence)]]
+            .concat());
+    assert!(text.contains("hand-frames fitted"), "{text}");
+    let (pf, _) = read_fit_parquet(&per_frame).unwrap();
+    let (sq, frame) = read_fit_parquet(&sequence).unwrap();
+    assert_eq!(frame, "ego_camera");
+    assert_eq!(sq.len(), input.len());
+    let right = ManoModel::load(MODEL).unwrap();
+    let left = ManoModel::load_with(MODEL, LoadOptions { side: Some(Side::Left), ..LoadOptions::default() }).unwrap();
+    let mut acceleration = [0.0; 2];
+    for hand in Hand::BOTH {
+        let model = if hand == Hand::Right { &right } else { &left };
+        let rows: Vec<(usize, _)> =
+            sq.iter().enumerate().filter(|(_, r)| r.hand == hand && r.params.is_some()).collect();
+        assert!(rows.len() > 10, "{hand:?}: {} fitted rows", rows.len());
+        let betas = rows[0].1.params.as_ref().unwrap().betas;
+        for (i, r) in &rows {
+            let params = r.params.as_ref().unwrap();
+            assert_eq!(params.betas, betas, "{hand:?} frame {}: one β per hand", r.frame);
+            assert!(pf[*i].params.is_some(), "the same rows are fitted");
+            let target = IkTarget::from_points(&input[*i].joints_ego, KeypointOrder::EgoExo4d);
+            let kp = model.forward_keypoints(params).unwrap();
+            let used: Vec<f64> =
+                (0..21).filter(|&k| target.weights[k] > 0.0).map(|k| (kp[k] - target.keypoints[k]).norm()).collect();
+            let recomputed = used.iter().sum::<f64>() / used.len() as f64;
+            assert!((recomputed - r.fit_error_m).abs() < 1e-9, "{recomputed} vs {}", r.fit_error_m);
+            assert!(r.fit_error_m < FIT_WORST_MM * 1e-3, "frame {}: {} m", r.frame, r.fit_error_m);
+        }
+        // Mean second difference of the tool translation over consecutive fitted frames: per-frame / sequence.
+        let accel = |fit: &[trihands_mano::take_fit::FitRow]| {
+            let path: Vec<(u64, nalgebra::Vector3<f64>)> =
+                rows.iter().map(|(i, _)| (fit[*i].frame, fit[*i].tool.unwrap().translation.vector)).collect();
+            let d2: Vec<f64> = path
+                .windows(3)
+                .filter(|w| w[1].0 == w[0].0 + 1 && w[2].0 == w[1].0 + 1)
+                .map(|w| (w[0].1 - 2.0 * w[1].1 + w[2].1).norm())
+                .collect();
+            d2.iter().sum::<f64>() / d2.len() as f64
+        };
+        acceleration[hand.index()] = accel(&pf) / accel(&sq);
+    }
+    eprintln!("mano fit --sequence: tool acceleration per-frame / sequence = {acceleration:?}");
+    assert!(acceleration.iter().all(|r| *r > 1.5), "{acceleration:?}");
+    // --smoothness needs --sequence, and both are documented.
+    failure(&["mano", "fit", s(&take), "--model", MODEL, "--smoothness", "3", "--out", s(&sequence)]);
+    let help = ok(&["mano", "fit", "--help"]);
+    assert!(help.contains("--sequence") && help.contains("--smoothness"), "{help}");
+}

@@ -1,5 +1,7 @@
 //! Benchmarks: forward pass and batched IK (1,024 frames from a ~20 mm start, noise-free targets, β fixed
-//! at the truth as in the PyTorch reference of fixtures/mano/bench_reference.py).
+//! at the truth as in the PyTorch reference of fixtures/mano/bench_reference.py), and the sequence fit of a
+//! 1,000-frame synthetic take with 5 mm keypoint noise: `sequence_fit_1000` from scratch (per-frame fits, then
+//! the sequence refinement), `sequence_refine_1000` the refinement alone from given per-frame fits.
 
 use std::time::Duration;
 
@@ -8,7 +10,10 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use trihands_mano::noise::NoiseModel;
+use trihands_mano::sequence::synthetic::{MotionSpec, smooth_motion};
 use trihands_mano::{BatchSummary, HandPose, IkOptions, IkSolver, IkTarget, ManoModel, ManoParams};
+use trihands_mano::{NUM_KEYPOINTS, SequenceOptions, SequenceSolver};
 
 const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano/synthetic_mano_right.npz");
 
@@ -73,7 +78,39 @@ fn benches(c: &mut Criterion) {
     }
     g.throughput(Throughput::Elements(targets.len() as u64));
     g.bench_function("ik_batch_1024", |b| b.iter(|| solver.fit_batch(&targets, &starts)));
+    sequence_benches(&mut g, &model);
     g.finish();
+}
+
+/// The sequence fit of a 1,000-frame noisy take (one run, shared β fitted).
+fn sequence_benches(g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>, model: &ManoModel) {
+    const FRAMES: usize = 1000;
+    let Ok(truth) = smooth_motion(&MotionSpec { frames: FRAMES, seed: 7, ..MotionSpec::default() }) else {
+        return;
+    };
+    let Ok(mut points) =
+        truth.iter().map(|p| model.forward_keypoints(p).map(|k| k.to_vec())).collect::<Result<Vec<_>, _>>()
+    else {
+        return;
+    };
+    if NoiseModel::isotropic(NUM_KEYPOINTS, 0.005).inject(&mut points, 1.0, 8, false).is_err() {
+        return;
+    }
+    let targets: Vec<IkTarget> = points.iter().map(|f| IkTarget::new(std::array::from_fn(|i| f[i]))).collect();
+    let frames: Vec<u64> = (0..FRAMES as u64).collect();
+    let ik = IkOptions { fit_shape: true, ..IkOptions::default() };
+    let Ok(solver) = SequenceSolver::new(model, &ik, SequenceOptions::default()) else {
+        return;
+    };
+    let Ok((per_frame, fit)) = solver.fit_from_per_frame(&frames, &targets) else {
+        eprintln!("the sequence fit failed");
+        return;
+    };
+    eprintln!("mano/sequence_fit_1000: {:?}", fit.report);
+    let init: Vec<ManoParams> = per_frame.into_iter().map(|f| f.params).collect();
+    g.throughput(Throughput::Elements(FRAMES as u64));
+    g.bench_function("sequence_fit_1000", |b| b.iter(|| solver.fit_from_per_frame(&frames, &targets)));
+    g.bench_function("sequence_refine_1000", |b| b.iter(|| solver.fit(&frames, &targets, &init)));
 }
 
 criterion_group!(mano, benches);

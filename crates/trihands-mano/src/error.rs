@@ -115,6 +115,9 @@ pub enum ManoError {
         /// Why.
         reason: String,
     },
+    /// A sequence fit failed (options, input order, factorisation).
+    #[error(transparent)]
+    Sequence(#[from] crate::sequence::SequenceError),
     /// Encoding the fit as parquet failed.
     #[error("{path}: parquet: {message}")]
     Parquet {

@@ -233,10 +233,10 @@ impl BatchSummary {
 }
 
 /// `ε` of the Marquardt damping `λ (diag(JᵀJ) + ε)`: damps directions without data curvature (finger twist).
-const DAMPING_FLOOR: f64 = 1e-4;
+pub(crate) const DAMPING_FLOOR: f64 = 1e-4;
 /// Smallest λ: keeps at least `MIN_LAMBDA · ε` of damping on the null space, so Gauss–Newton steps never run
 /// off along finger twist; data directions (diag ≈ 1e-3 … 1e-2) are damped by only 1e-4 relative.
-const MIN_LAMBDA: f64 = 1e-4;
+pub(crate) const MIN_LAMBDA: f64 = 1e-4;
 
 /// Whether joint `j` is `k` or below it in the kinematic tree.
 const fn below(k: usize, j: usize) -> bool {
@@ -254,11 +254,11 @@ const fn below(k: usize, j: usize) -> bool {
 
 /// Column layout of the unknown vector.
 #[derive(Debug, Clone, Copy)]
-struct Layout {
-    hand: usize,
-    transl: Option<usize>,
-    betas: Option<usize>,
-    n: usize,
+pub(crate) struct Layout {
+    pub(crate) hand: usize,
+    pub(crate) transl: Option<usize>,
+    pub(crate) betas: Option<usize>,
+    pub(crate) n: usize,
 }
 
 impl Layout {
@@ -281,14 +281,14 @@ impl Layout {
 }
 
 /// Per-thread buffers.
-struct Work {
-    jac: DMatrix<f64>,
+pub(crate) struct Work {
+    pub(crate) jac: DMatrix<f64>,
     jac48: DMatrix<f64>,
-    res: DVector<f64>,
+    pub(crate) res: DVector<f64>,
 }
 
 impl Work {
-    fn new(n: usize) -> Self {
+    pub(crate) fn new(n: usize) -> Self {
         Self {
             jac: DMatrix::zeros(3 * NUM_KEYPOINTS, n),
             jac48: DMatrix::zeros(3 * NUM_KEYPOINTS, 3 * NUM_JOINTS),
@@ -302,7 +302,7 @@ impl Work {
 pub struct IkSolver<'a> {
     model: &'a ManoModel,
     opts: IkOptions,
-    layout: Layout,
+    pub(crate) layout: Layout,
 }
 
 impl<'a> IkSolver<'a> {
@@ -331,8 +331,13 @@ impl<'a> IkSolver<'a> {
         &self.opts
     }
 
+    /// The model it fits.
+    pub(crate) fn model(&self) -> &'a ManoModel {
+        self.model
+    }
+
     /// Converts parameters into the solver's unknown vector (projecting onto the PCA basis if needed).
-    fn pack(&self, p: &ManoParams) -> Result<(DVector<f64>, ManoParams)> {
+    pub(crate) fn pack(&self, p: &ManoParams) -> Result<(DVector<f64>, ManoParams)> {
         let mut x = DVector::zeros(self.layout.n);
         x.fixed_rows_mut::<3>(0).copy_from(&p.global_orient);
         match (self.opts.pose_space, &p.hand_pose) {
@@ -379,7 +384,7 @@ impl<'a> IkSolver<'a> {
     }
 
     /// Converts an unknown vector back to parameters (fixed parts from `base`).
-    fn unpack(&self, x: &DVector<f64>, base: &ManoParams) -> ManoParams {
+    pub(crate) fn unpack(&self, x: &DVector<f64>, base: &ManoParams) -> ManoParams {
         let hand: Vec<f64> = x.rows(3, self.layout.hand).iter().copied().collect();
         ManoParams {
             global_orient: x.fixed_rows::<3>(0).into_owned(),
@@ -400,7 +405,14 @@ impl<'a> IkSolver<'a> {
     }
 
     /// Residuals (and optionally the Jacobian) at `p`; returns the cost including priors.
-    fn evaluate(&self, x: &DVector<f64>, p: &ManoParams, target: &IkTarget, w: &mut Work, want_jac: bool) -> f64 {
+    pub(crate) fn evaluate(
+        &self,
+        x: &DVector<f64>,
+        p: &ManoParams,
+        target: &IkTarget,
+        w: &mut Work,
+        want_jac: bool,
+    ) -> f64 {
         let model = self.model;
         // Full pose (the parameters were validated in `fit_frame`).
         let Ok(pose) = p.full_pose(model) else {
@@ -545,7 +557,7 @@ impl<'a> IkSolver<'a> {
     }
 
     /// Mean and max keypoint error (valid keypoints) of parameters against a target.
-    fn errors(&self, p: &ManoParams, target: &IkTarget) -> (f64, f64) {
+    pub(crate) fn errors(&self, p: &ManoParams, target: &IkTarget) -> (f64, f64) {
         let Ok(kp) = self.model.forward_keypoints(p) else {
             return (f64::INFINITY, f64::INFINITY);
         };

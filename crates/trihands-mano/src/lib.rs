@@ -25,6 +25,9 @@
 //! * IK ([`ik`]): Levenberg–Marquardt with analytic Jacobians over global orientation, hand pose (axis-angle or
 //!   PCA), optional translation and shape, per-keypoint weights (0 = missing), zero-mean pose/shape priors,
 //!   rayon over frames or warm start from the previous frame; every frame gets a [`FitReport`].
+//! * Sequence fit ([`sequence`]): one β per take and hand, per-frame pose and translation, a second-difference
+//!   smoothness term; Levenberg–Marquardt on the whole sequence with faer's sparse Cholesky, initialised from
+//!   the per-frame fit, split into runs at gaps in the frame indices.
 //! * Tool frame ([`tool`]): middle1 (joint 4, middle MCP) frame composed with a fixed rotation to the TCP
 //!   convention `z` = toward the fingertips, `x` = out of the palm, `y` = toward the thumb (right hand).
 //! * Metrics ([`metrics`]): root-aligned MPJPE, PA-MPJPE (similarity Procrustes), W-MPJPE (rigid alignment on
@@ -72,6 +75,7 @@ pub mod model;
 pub mod noise;
 pub mod npz;
 pub mod pickle;
+pub mod sequence;
 pub mod take_fit;
 pub mod tool;
 
@@ -80,3 +84,4 @@ pub use forward::{HandPose, ManoOutput, ManoParams};
 pub use ik::{BatchSummary, FitReport, FitStatus, FrameFit, IkOptions, IkSolver, IkTarget, PoseSpace};
 pub use keypoints::{KeypointOrder, NUM_KEYPOINTS};
 pub use model::{LoadOptions, ManoModel, Side};
+pub use sequence::{SequenceFit, SequenceOptions, SequenceReport, SequenceSolver};

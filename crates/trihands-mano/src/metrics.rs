@@ -200,3 +200,23 @@ pub fn sequence_mean(
     }
     Ok(s / pred.len() as f64)
 }
+
+/// Mean joint acceleration of a sequence of consecutive frames: the mean over interior frames and joints of the
+/// second difference `‖p_{t−1} − 2 p_t + p_{t+1}‖` (input unit per frame²; multiply by fps² for per s²). It
+/// measures jitter: noise in a per-frame fit shows up as acceleration that smooth motion does not have.
+pub fn mean_acceleration(sequence: &Sequence) -> Result<f64> {
+    if sequence.len() < 3 {
+        return Err(ManoError::InvalidInput(format!("acceleration needs ≥ 3 frames, got {}", sequence.len())));
+    }
+    let joints = sequence[0].len();
+    if joints == 0 || sequence.iter().any(|f| f.len() != joints) {
+        return Err(ManoError::InvalidInput("every frame must have the same, non-zero joint count".into()));
+    }
+    let mut sum = 0.0;
+    for w in sequence.windows(3) {
+        for j in 0..joints {
+            sum += (w[0][j] - 2.0 * w[1][j] + w[2][j]).norm();
+        }
+    }
+    Ok(sum / ((sequence.len() - 2) * joints) as f64)
+}

@@ -9,6 +9,10 @@
 //!   ego camera's (`joints_ego`), so the tool poses are `camera_from_tool`, as the policy's actions are.
 //! * **Warm start** (optional): frames of one hand are fitted in order, each from the previous fit, restarting
 //!   from the rigid initial guess after a gap in the frame indices.
+//! * **Sequence fit** (optional, [`TakeFitOptions::sequence`]): the per-frame fits of a hand are refined by one
+//!   [`crate::sequence`] fit of all its fitted rows: one β for the hand, a second-difference smoothness term,
+//!   split into runs wherever a frame index is missing (rows that were not fitted are such gaps). The output
+//!   columns are the same; `iterations`, `converged` and `fit_status` are then the sequence's.
 //!
 //! # Output columns (one row per input row; NaN where `valid` is false)
 //! `frame` u64, `hand` ("right"/"left"), `triangulation_status` (the input's `status`), `valid` bool,
@@ -42,6 +46,7 @@ use crate::forward::{HandPose, ManoParams};
 use crate::ik::{FrameFit, IkOptions, IkSolver, IkTarget, initial_guess};
 use crate::keypoints::KeypointOrder;
 use crate::model::{HAND_POSE_DIM, ManoModel, NUM_BETAS};
+use crate::sequence::{SequenceOptions, SequenceSolver};
 use crate::tool::{mano_to_tcp_for, tcp_pose};
 
 /// `trihands.format` of a fit parquet.
@@ -79,11 +84,19 @@ pub struct TakeFitOptions {
     pub min_joints: usize,
     /// Warm-start each hand frame to frame instead of independent parallel fits.
     pub warm_start: bool,
+    /// Refine each hand's per-frame fits by a sequence fit (shared β, temporal smoothness); `None` keeps them.
+    pub sequence: Option<SequenceOptions>,
 }
 
 impl Default for TakeFitOptions {
     fn default() -> Self {
-        Self { ik: IkOptions::default(), frame: KeypointFrame::EgoCamera, min_joints: 6, warm_start: false }
+        Self {
+            ik: IkOptions::default(),
+            frame: KeypointFrame::EgoCamera,
+            min_joints: 6,
+            warm_start: false,
+            sequence: None,
+        }
     }
 }
 
@@ -191,7 +204,9 @@ pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts:
                 IkTarget::from_points(joints, KeypointOrder::EgoExo4d)
             })
             .collect();
-        let solver = IkSolver::new(model, opts.ik.clone())?;
+        // Before a sequence fit, β stays at the mean shape per frame; the sequence fits one β for the hand.
+        let per_frame_ik = IkOptions { fit_shape: opts.ik.fit_shape && opts.sequence.is_none(), ..opts.ik.clone() };
+        let solver = IkSolver::new(model, per_frame_ik)?;
         let fits: Vec<FrameFit> = if opts.warm_start {
             let mut fits: Vec<FrameFit> = Vec::with_capacity(targets.len());
             for (k, t) in targets.iter().enumerate() {
@@ -208,6 +223,14 @@ pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts:
                 .par_iter()
                 .map(|t| solver.fit_frame(t, &initial_guess(model, t, opts.ik.flat_hand_mean)?))
                 .collect::<Result<_>>()?
+        };
+        let fits = match &opts.sequence {
+            Some(seq) if !fits.is_empty() => {
+                let frames: Vec<u64> = todo.iter().map(|&i| rows[i].frame).collect();
+                let init: Vec<ManoParams> = fits.iter().map(|f| f.params.clone()).collect();
+                SequenceSolver::new(model, &opts.ik, seq.clone())?.fit(&frames, &targets, &init)?.frames
+            }
+            _ => fits,
         };
         let fixed = mano_to_tcp_for(model.side);
         for (&i, fit) in todo.iter().zip(fits) {

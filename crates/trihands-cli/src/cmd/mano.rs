@@ -1,6 +1,8 @@
 //! `trihands mano fit <input> --model <MANO_RIGHT.npz|pkl> --out <fit>`: fits MANO to per-frame 21-keypoint
-//! targets (batched LM IK, parallel over frames or warm-started frame to frame) and writes the parameters,
-//! per-frame fit errors and the TCP poses of the human tool frame. `trihands mano info --model <file>` checks
+//! targets (batched LM IK, parallel over frames or warm-started frame to frame; with `--sequence`, refined by
+//! one sequence fit per hand: shared β, second-difference smoothness weighted by `--smoothness`, see
+//! `trihands_mano::sequence`) and writes the parameters, per-frame fit errors and the TCP poses of the human
+//! tool frame. `trihands mano info --model <file>` checks
 //! that a model file loads.
 //!
 //! Inputs:
@@ -16,9 +18,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use trihands_mano::ik::initial_guess;
 use trihands_mano::io::{read_keypoints, write_json_atomic};
+use trihands_mano::sequence::DEFAULT_SMOOTHNESS_WEIGHT;
 use trihands_mano::take_fit::{KeypointFrame, TakeFitOptions, fit_take, write_fit_parquet};
 use trihands_mano::tool::{mano_to_tcp_for, tcp_pose};
 use trihands_mano::{BatchSummary, FrameFit, IkOptions, IkSolver, LoadOptions, ManoModel, PoseSpace, Side};
+use trihands_mano::{SequenceOptions, SequenceSolver};
 use trihands_triangulation::joints::Hand;
 use trihands_triangulation::take_parquet::read_take_parquet;
 
@@ -99,6 +103,14 @@ enum ManoCommand {
         /// Maximum LM iterations per frame.
         #[arg(long, default_value_t = 50, value_parser = super::limits::usize_in(1, 100_000))]
         max_iterations: usize,
+        /// Refine the per-frame fits by one sequence fit per hand: one shape β for the take, per-frame pose and
+        /// translation, a temporal-smoothness term on second differences (split into runs at missing frames).
+        #[arg(long)]
+        sequence: bool,
+        /// With --sequence: weight of the smoothness term (0 = none; larger = smoother).
+        #[arg(long, value_name = "W", requires = "sequence", default_value_t = DEFAULT_SMOOTHNESS_WEIGHT,
+              value_parser = super::limits::f64_in(0.0, false, 1e12))]
+        smoothness: f64,
     },
     /// Load a model file and print what it holds.
     Info {
@@ -156,7 +168,11 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             mean_hand,
             warm_start,
             max_iterations,
+            sequence,
+            smoothness,
         } => {
+            let sequence_opts =
+                sequence.then(|| SequenceOptions { smoothness_weight: *smoothness, ..SequenceOptions::default() });
             let opts = IkOptions {
                 pose_space: pca.map_or(PoseSpace::AxisAngle, PoseSpace::Pca),
                 flat_hand_mean: !mean_hand,
@@ -171,7 +187,13 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
                     FitFrame::Ego => KeypointFrame::EgoCamera,
                     FitFrame::World => KeypointFrame::World,
                 };
-                let fit_opts = TakeFitOptions { ik: opts, frame, min_joints: *min_joints, warm_start: *warm_start };
+                let fit_opts = TakeFitOptions {
+                    ik: opts,
+                    frame,
+                    min_joints: *min_joints,
+                    warm_start: *warm_start,
+                    sequence: sequence_opts,
+                };
                 return fit_take_file(&take, *hands, &fit_opts, out);
             }
             anyhow::ensure!(
@@ -210,6 +232,19 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
                     .collect::<Result<_, _>>()?
             };
             bar.finish_and_clear();
+            let fits = match sequence_opts {
+                Some(seq) => {
+                    let init: Vec<_> = fits.iter().map(|f| f.params.clone()).collect();
+                    let frames: Vec<u64> = (0..fits.len() as u64).collect();
+                    let fit = SequenceSolver::new(&m, &opts, seq)?.fit(&frames, &targets, &init)?;
+                    println!(
+                        "mano fit --sequence: {} iterations, {:?}, cost {:.3e} → {:.3e}",
+                        fit.report.iterations, fit.report.status, fit.report.initial_cost, fit.report.cost
+                    );
+                    fit.frames
+                }
+                None => fits,
+            };
             let fixed = mano_to_tcp_for(m.side);
             let mut frames = Vec::with_capacity(fits.len());
             for (i, f) in fits.iter().enumerate() {
@@ -278,7 +313,8 @@ fn fit_take_file(input: &TakeInput<'_>, hands: Hands, opts: &TakeFitOptions, out
         }
     };
     let take = input.path.file_stem().map_or_else(|| "take".into(), |s| s.to_string_lossy().into_owned());
-    let fit = fit_take(&take, &rows, [right.as_ref(), left.as_ref()], opts)?;
+    let fit = fit_take(&take, &rows, [right.as_ref(), left.as_ref()], opts)
+        .with_context(|| format!("fitting {}", input.path.display()))?;
     write_fit_parquet(out, &fit)?;
     for hand in Hand::BOTH {
         let all = fit.rows.iter().filter(|r| r.hand == hand).count();

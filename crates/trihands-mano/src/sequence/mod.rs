@@ -1,0 +1,572 @@
+//! Sequence fit: one MANO fit of a whole take (per hand), as mocap pipelines such as EasyMocap fit sequences.
+//!
+//! Unknowns: per frame the global orientation (3), hand pose (45 axis-angle or `k` PCA) and translation (3),
+//! plus **one shape β for the sequence** (10, optional, [`SequenceOptions::fit_shape`]). Cost:
+//!
+//! `Σ_t Σ_i w_ti ‖kp_i(x_t, β) − target_ti‖² + w_pose Σ_t ‖hand_t‖² + w_shape ‖β‖² + w_s Σ_t Σ_c D_c (Δ²x_tc)²`
+//! (the priors are [`SequenceOptions`]' own, stronger than the per-frame IK's)
+//!
+//! with `Δ²x_t = x_{t−1} − 2 x_t + x_{t+1}` (the per-frame parameters' second difference, an acceleration per
+//! frame²) and `D_c = ‖∂kp/∂x_c‖²` at the rest pose: the squared keypoint displacement a unit change of
+//! component `c` causes, so a parameter acceleration is counted as (the diagonal approximation of) the keypoint
+//! acceleration it causes, in the same m² units as the keypoint residuals. `w_s` is
+//! [`SequenceOptions::smoothness_weight`] (per frame; default [`DEFAULT_SMOOTHNESS_WEIGHT`]).
+//!
+//! **Gaps**: the frames are given with their take frame indices; a second difference is only formed over three
+//! consecutive indices, so the sequence splits into runs at every gap (missing frames are not invented) and the
+//! runs of a hand share β. Frames with fewer than 3 valid keypoints inside a run are carried by the smoothness
+//! term; their reports say [`FitStatus::TooFewKeypoints`].
+//!
+//! **Solver**: Levenberg–Marquardt on all unknowns at once. The keypoint Jacobians are the per-frame IK's
+//! analytic ones ([`crate::ik`]); the smoothness Jacobian is constant. The normal equations
+//! `(JᵀJ + λ (diag(JᵀJ) + ε)) δ = −Jᵀr` are block-banded in time (lags ≤ 2) and coupled through β; they are
+//! solved by faer's supernodal sparse Cholesky (`faer::sparse::linalg::solvers::Llt`), its symbolic analysis
+//! (fill-reducing ordering, elimination tree) done once per sequence and reused by every iteration.
+//!
+//! **Initialisation**: the per-frame fit (given as `init`; best with β fixed at the mean shape, as
+//! [`SequenceSolver::fit_from_per_frame`] and the take fit do it); β starts at the median of the initial βs and the
+//! global orientations are unwrapped (each frame's axis-angle taken as the equivalent one nearest the previous
+//! frame's), so no 2π jump enters a second difference.
+
+// Index loops mirror the block structure of the normal equations.
+#![allow(clippy::needless_range_loop)]
+
+mod normal;
+pub mod synthetic;
+
+use faer::linalg::solvers::Solve;
+use faer::sparse::SparseColMatRef;
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use nalgebra::{DMatrix, DVector, Vector3};
+use rayon::prelude::*;
+
+use crate::error::{ManoError, Result};
+use crate::forward::ManoParams;
+use crate::ik::{DAMPING_FLOOR, FitReport, FitStatus, FrameFit, IkOptions, IkSolver, IkTarget, MIN_LAMBDA, Work};
+use crate::model::{ManoModel, NUM_BETAS};
+use normal::Pattern;
+
+/// Default [`SequenceOptions::smoothness_weight`]: tuned on [`synthetic`] motion (sinusoids up to 1 Hz at
+/// 30 fps) with 5 mm keypoint noise, where it lowers the mean joint acceleration 5–8× and the root-aligned MPJPE
+/// by about a quarter against the per-frame fit (`sequence_fit_smooths_noisy_sequences` in this module's
+/// tests); 100 already smooths real motion away (MPJPE worse than per frame).
+pub const DEFAULT_SMOOTHNESS_WEIGHT: f64 = 30.0;
+
+/// Options of the sequence fit (the per-frame parametrisation and priors come from [`IkOptions`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SequenceOptions {
+    /// Weight `w_s` of the second-difference term (≥ 0; 0 fits the frames independently but with one β).
+    pub smoothness_weight: f64,
+    /// Fit the shared β (otherwise it stays at the median of the initial βs).
+    pub fit_shape: bool,
+    /// Weight of the zero-mean hand-pose prior per frame (per rad² or PCA unit², m² units). Default 1e-6 (1 rad
+    /// costs as much as 1 mm on one keypoint): it pins the finger twist that no keypoint sees, which would
+    /// otherwise drift along the whole sequence.
+    pub pose_prior_weight: f64,
+    /// Weight of the zero-mean prior on the shared β (per β unit²). Default 1e-3: one β for many frames is
+    /// well determined where the keypoints see it, and the prior stops it drifting where they do not.
+    pub shape_prior_weight: f64,
+    /// Maximum LM iterations (accepted or rejected steps) for the whole sequence.
+    pub max_iterations: usize,
+    /// Initial damping λ.
+    pub initial_lambda: f64,
+    /// Converged when an accepted step lowers the cost by less than this fraction.
+    pub relative_cost_tolerance: f64,
+    /// Converged when the largest entry of an LM step is below this (radians / metres / β units).
+    pub step_tolerance: f64,
+}
+
+impl Default for SequenceOptions {
+    fn default() -> Self {
+        Self {
+            smoothness_weight: DEFAULT_SMOOTHNESS_WEIGHT,
+            fit_shape: true,
+            pose_prior_weight: 1e-6,
+            shape_prior_weight: 1e-3,
+            max_iterations: 30,
+            initial_lambda: 1e-3,
+            relative_cost_tolerance: 1e-4,
+            step_tolerance: 1e-9,
+        }
+    }
+}
+
+/// What can go wrong in a sequence fit.
+#[derive(Debug, thiserror::Error)]
+pub enum SequenceError {
+    /// The options are out of range.
+    #[error("sequence fit options: {0}")]
+    Options(String),
+    /// No frames.
+    #[error("a sequence fit needs at least one frame")]
+    Empty,
+    /// `frames`, `targets` and `init` differ in length.
+    #[error("{frames} frame indices, {targets} targets and {inits} initial estimates")]
+    LengthMismatch {
+        /// Frame indices given.
+        frames: usize,
+        /// Targets given.
+        targets: usize,
+        /// Initial estimates given.
+        inits: usize,
+    },
+    /// The frame indices are not strictly increasing.
+    #[error("frame index {frame} (entry {index}) does not follow {previous}: frames must be strictly increasing")]
+    FrameOrder {
+        /// Position in the input.
+        index: usize,
+        /// The previous frame index.
+        previous: u64,
+        /// The offending frame index.
+        frame: u64,
+    },
+    /// A target has a negative or non-finite weight, or a non-finite valid point.
+    #[error("frame {frame}: target weights must be finite and ≥ 0, valid points finite")]
+    InvalidTarget {
+        /// The frame index.
+        frame: u64,
+    },
+    /// The sparse factorisation could not be set up (allocation or index overflow).
+    #[error("sparse Cholesky of {unknowns} unknowns: {reason}")]
+    Factorization {
+        /// Size of the system.
+        unknowns: usize,
+        /// faer's error.
+        reason: String,
+    },
+}
+
+/// How the sequence's iterations went.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SequenceReport {
+    /// Frames fitted.
+    pub frames: usize,
+    /// Runs of consecutive frame indices (smoothness does not cross a gap).
+    pub runs: usize,
+    /// Unknowns of the joint problem.
+    pub unknowns: usize,
+    /// LM iterations (accepted + rejected steps).
+    pub iterations: usize,
+    /// Accepted steps.
+    pub accepted_steps: usize,
+    /// Why it stopped.
+    pub status: FitStatus,
+    /// Stopped on a tolerance or a stall at a minimum rather than on the iteration cap.
+    pub converged: bool,
+    /// Cost at the initial estimate.
+    pub initial_cost: f64,
+    /// Final cost (all terms).
+    pub cost: f64,
+    /// Final keypoint part of the cost.
+    pub data_cost: f64,
+    /// Final smoothness part of the cost.
+    pub smoothness_cost: f64,
+}
+
+/// The fit of a sequence.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SequenceFit {
+    /// One per input frame, same order: parameters (with the shared β) and per-frame errors; the reports'
+    /// iteration counts and status are the sequence's, `initial_mean_error` is the initial estimate's error.
+    pub frames: Vec<FrameFit>,
+    /// The shared shape.
+    pub betas: [f64; NUM_BETAS],
+    /// The sequence's convergence report.
+    pub report: SequenceReport,
+}
+
+/// A sequence solver bound to one model and one set of options.
+#[derive(Debug, Clone)]
+pub struct SequenceSolver<'a> {
+    opts: SequenceOptions,
+    ik: IkOptions,
+    /// Evaluates keypoints and Jacobians over (orient, hand, transl, β).
+    eval: IkSolver<'a>,
+    /// Unknowns per frame.
+    m: usize,
+    /// `w_s D_c` per frame component.
+    smooth: Vec<f64>,
+}
+
+/// One frame's linearisation: keypoint cost, `JᵀJ` and `Jᵀr` over its unknowns and β.
+struct FrameLinearisation {
+    cost: f64,
+    jtj: DMatrix<f64>,
+    jtr: DVector<f64>,
+}
+
+/// The state of the unknowns.
+#[derive(Clone)]
+struct State {
+    /// `F × m` frame unknowns.
+    x: Vec<f64>,
+    betas: [f64; NUM_BETAS],
+}
+
+impl<'a> SequenceSolver<'a> {
+    /// Checks the options. `ik` gives the pose space, hand-mean convention and priors; it must fit the
+    /// translation (a sequence fit without it has no use for the smoothness of the root).
+    pub fn new(model: &'a ManoModel, ik: &IkOptions, opts: SequenceOptions) -> Result<Self> {
+        let bad = |s: &str| ManoError::from(SequenceError::Options(s.to_owned()));
+        if !ik.fit_translation {
+            return Err(bad("the sequence fit needs fit_translation"));
+        }
+        if !(opts.smoothness_weight.is_finite() && opts.smoothness_weight >= 0.0) {
+            return Err(bad("smoothness_weight must be finite and ≥ 0"));
+        }
+        if !(opts.initial_lambda.is_finite() && opts.initial_lambda > 0.0) || opts.max_iterations == 0 {
+            return Err(bad("initial_lambda must be > 0 and max_iterations ≥ 1"));
+        }
+        if ![opts.relative_cost_tolerance, opts.step_tolerance, opts.pose_prior_weight, opts.shape_prior_weight]
+            .iter()
+            .all(|t| t.is_finite() && *t >= 0.0)
+        {
+            return Err(bad("tolerances and prior weights must be finite and ≥ 0"));
+        }
+        let eval = IkSolver::new(model, IkOptions { fit_shape: true, fit_translation: true, ..ik.clone() })?;
+        let m = 3 + eval.layout.hand + 3;
+        // D_c: squared column norms of the keypoint Jacobian at the rest pose (mean shape).
+        let rest = ManoParams { flat_hand_mean: ik.flat_hand_mean, ..ManoParams::rest() };
+        let (x, base) = eval.pack(&rest)?;
+        let p = eval.unpack(&x, &base);
+        let mut work = Work::new(eval.layout.n);
+        let target = IkTarget::new([Vector3::zeros(); crate::keypoints::NUM_KEYPOINTS]);
+        eval.evaluate(&x, &p, &target, &mut work, true);
+        let smooth = (0..m).map(|c| opts.smoothness_weight * work.jac.column(c).norm_squared()).collect();
+        Ok(Self { opts, ik: ik.clone(), eval, m, smooth })
+    }
+
+    /// The sequence options in use.
+    pub fn options(&self) -> &SequenceOptions {
+        &self.opts
+    }
+
+    /// Fits a sequence: `frames` are the take frame indices (strictly increasing; gaps split runs), `targets`
+    /// each frame's keypoints and `init` its initial estimate (normally the per-frame fit).
+    pub fn fit(&self, frames: &[u64], targets: &[IkTarget], init: &[ManoParams]) -> Result<SequenceFit> {
+        let n_frames = frames.len();
+        if targets.len() != n_frames || init.len() != n_frames {
+            return Err(
+                SequenceError::LengthMismatch { frames: n_frames, targets: targets.len(), inits: init.len() }.into()
+            );
+        }
+        if n_frames == 0 {
+            return Err(SequenceError::Empty.into());
+        }
+        for i in 1..n_frames {
+            if frames[i] <= frames[i - 1] {
+                return Err(SequenceError::FrameOrder { index: i, previous: frames[i - 1], frame: frames[i] }.into());
+            }
+        }
+        for (t, &f) in targets.iter().zip(frames) {
+            let bad_weight = t.weights.iter().any(|w| !w.is_finite() || *w < 0.0);
+            let bad_point =
+                t.keypoints.iter().zip(&t.weights).any(|(p, w)| *w > 0.0 && !p.iter().all(|x| x.is_finite()));
+            if bad_weight || bad_point {
+                return Err(SequenceError::InvalidTarget { frame: f }.into());
+            }
+        }
+        let mut state = self.initial_state(init)?;
+        let linked: Vec<bool> = (0..n_frames)
+            .map(|u| u + 2 < n_frames && frames[u + 1] == frames[u] + 1 && frames[u + 2] == frames[u] + 2)
+            .collect();
+        let runs = 1 + (1..n_frames).filter(|&i| frames[i] != frames[i - 1] + 1).count();
+        let nb = if self.opts.fit_shape { NUM_BETAS } else { 0 };
+        let pattern = Pattern::new(self.m, nb, &linked);
+        let unknowns = pattern.dim();
+        let factor_error = |reason: String| ManoError::from(SequenceError::Factorization { unknowns, reason });
+        let symbolic =
+            SymbolicLlt::try_new(pattern.symbolic(), faer::Side::Upper).map_err(|e| factor_error(format!("{e:?}")))?;
+
+        let (mut hessian, mut grad, mut cost) = self.linearise(&pattern, &linked, &state, targets);
+        let initial_cost = cost;
+        let mut lambda = self.opts.initial_lambda;
+        let mut status = FitStatus::MaxIterations;
+        let (mut iterations, mut accepted) = (0usize, 0usize);
+        let mut damped = vec![0.0; pattern.nnz()];
+        while iterations < self.opts.max_iterations {
+            iterations += 1;
+            damped.copy_from_slice(&hessian);
+            for j in 0..unknowns {
+                let d = pattern.diagonal(j);
+                damped[d] += lambda * (hessian[d] + DAMPING_FLOOR);
+            }
+            let matrix = SparseColMatRef::new(pattern.symbolic(), &damped);
+            let llt = match Llt::try_new_with_symbolic(symbolic.clone(), matrix, faer::Side::Upper) {
+                Ok(llt) => llt,
+                Err(faer::sparse::linalg::LltError::Numeric(_)) => {
+                    lambda *= 4.0;
+                    if lambda > 1e12 {
+                        status = FitStatus::Stalled;
+                        break;
+                    }
+                    continue;
+                }
+                Err(e) => return Err(factor_error(format!("{e:?}"))),
+            };
+            let mut step: Vec<f64> = grad.iter().map(|g| -g).collect();
+            llt.solve_in_place(faer::ColMut::from_slice_mut(&mut step));
+            if step.iter().fold(0.0f64, |a, s| a.max(s.abs())) < self.opts.step_tolerance {
+                status = FitStatus::StepTolerance;
+                break;
+            }
+            let mut trial = state.clone();
+            for (x, s) in trial.x.iter_mut().zip(&step) {
+                *x += s;
+            }
+            for l in 0..nb {
+                trial.betas[l] += step[n_frames * self.m + l];
+            }
+            let trial_cost = self.cost(&linked, &trial, targets).total();
+            if trial_cost.is_finite() && trial_cost < cost {
+                let rel = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
+                state = trial;
+                accepted += 1;
+                lambda = (lambda / 3.0).max(MIN_LAMBDA);
+                (hessian, grad, cost) = self.linearise(&pattern, &linked, &state, targets);
+                if rel < self.opts.relative_cost_tolerance {
+                    status = FitStatus::CostTolerance;
+                    break;
+                }
+            } else {
+                lambda *= 4.0;
+                if lambda > 1e12 {
+                    status = FitStatus::Stalled;
+                    break;
+                }
+            }
+        }
+        let parts = self.cost(&linked, &state, targets);
+        let report = SequenceReport {
+            frames: n_frames,
+            runs,
+            unknowns,
+            iterations,
+            accepted_steps: accepted,
+            status,
+            converged: status != FitStatus::MaxIterations,
+            initial_cost,
+            cost: parts.total(),
+            data_cost: parts.data,
+            smoothness_cost: parts.smoothness,
+        };
+        let fits = (0..n_frames)
+            .into_par_iter()
+            .map(|u| {
+                let params = self.params(&state, u);
+                let (mean_error, max_error) = self.eval.errors(&params, &targets[u]);
+                let (initial_mean_error, _) = self.eval.errors(&init[u], &targets[u]);
+                let valid = targets[u].weights.iter().filter(|w| **w > 0.0).count();
+                let frame_status = if valid < 3 { FitStatus::TooFewKeypoints } else { status };
+                let mut work = Work::new(self.eval.layout.n);
+                let frame_cost = self.frame_cost(&state, u, &targets[u], &mut work);
+                let fit_report = FitReport {
+                    iterations,
+                    accepted_steps: accepted,
+                    converged: frame_status != FitStatus::MaxIterations && frame_status != FitStatus::TooFewKeypoints,
+                    status: frame_status,
+                    initial_mean_error,
+                    mean_error,
+                    max_error,
+                    cost: frame_cost,
+                };
+                FrameFit { params, report: fit_report }
+            })
+            .collect();
+        Ok(SequenceFit { frames: fits, betas: state.betas, report })
+    }
+
+    /// Per-frame fits from the rigid initial guess (independent, in parallel, β at the mean shape whatever
+    /// `IkOptions::fit_shape` says), then the sequence fit from them. Returns both (the per-frame fits are the baseline the sequence fit is compared with).
+    pub fn fit_from_per_frame(&self, frames: &[u64], targets: &[IkTarget]) -> Result<(Vec<FrameFit>, SequenceFit)> {
+        // β stays at the mean shape here: free per-frame shapes overfit the noise (61 unknowns for 63 residuals)
+        // and trade off against pose and translation, which would start the sequence far from its minimum.
+        let per_frame_solver = IkSolver::new(self.eval_model(), IkOptions { fit_shape: false, ..self.ik.clone() })?;
+        let per_frame: Vec<FrameFit> = targets
+            .par_iter()
+            .map(|t| {
+                let init = crate::ik::initial_guess(self.eval_model(), t, self.ik.flat_hand_mean)?;
+                per_frame_solver.fit_frame(t, &init)
+            })
+            .collect::<Result<_>>()?;
+        let init: Vec<ManoParams> = per_frame.iter().map(|f| f.params.clone()).collect();
+        let sequence = self.fit(frames, targets, &init)?;
+        Ok((per_frame, sequence))
+    }
+
+    fn eval_model(&self) -> &'a ManoModel {
+        self.eval.model()
+    }
+
+    /// Packs the initial estimates (mean β, unwrapped global orientation).
+    fn initial_state(&self, init: &[ManoParams]) -> Result<State> {
+        let m = self.m;
+        let mut x = vec![0.0; init.len() * m];
+        // β: the per-component median of the initial βs (robust to a few frames with a wild shape).
+        let betas: [f64; NUM_BETAS] = std::array::from_fn(|l| {
+            let mut v: Vec<f64> = init.iter().map(|p| p.betas[l]).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        });
+        for (u, p) in init.iter().enumerate() {
+            let (v, _) = self.eval.pack(p)?;
+            if !v.iter().all(|a| a.is_finite()) {
+                return Err(ManoError::InvalidInput(format!("initial estimate {u} is not finite")));
+            }
+            x[u * m..(u + 1) * m].copy_from_slice(&v.as_slice()[..m]);
+            if u > 0 {
+                let prev = Vector3::new(x[(u - 1) * m], x[(u - 1) * m + 1], x[(u - 1) * m + 2]);
+                let r = Vector3::new(x[u * m], x[u * m + 1], x[u * m + 2]);
+                let nearest = unwrap_rotation(&r, &prev);
+                x[u * m..u * m + 3].copy_from_slice(nearest.as_slice());
+            }
+        }
+        Ok(State { x, betas })
+    }
+
+    /// Frame `u`'s full unknown vector for the evaluator (orient, hand, transl, β).
+    fn frame_vector(&self, state: &State, u: usize) -> DVector<f64> {
+        let m = self.m;
+        DVector::from_iterator(
+            m + NUM_BETAS,
+            state.x[u * m..(u + 1) * m].iter().copied().chain(state.betas.iter().copied()),
+        )
+    }
+
+    /// Frame `u`'s parameters.
+    fn params(&self, state: &State, u: usize) -> ManoParams {
+        let v = self.frame_vector(state, u);
+        self.eval.unpack(&v, &ManoParams::rest())
+    }
+
+    /// Frame `u`'s keypoint cost (residuals left in `work.res`).
+    fn frame_cost(&self, state: &State, u: usize, target: &IkTarget, work: &mut Work) -> f64 {
+        let v = self.frame_vector(state, u);
+        let p = self.eval.unpack(&v, &ManoParams::rest());
+        if self.eval.evaluate(&v, &p, target, work, false).is_finite() {
+            work.res.norm_squared()
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// The cost's parts at a state.
+    fn cost(&self, linked: &[bool], state: &State, targets: &[IkTarget]) -> CostParts {
+        let data = (0..targets.len())
+            .into_par_iter()
+            .map_init(|| Work::new(self.eval.layout.n), |work, u| self.frame_cost(state, u, &targets[u], work))
+            .sum();
+        let mut parts = CostParts { data, prior: self.prior_cost(state), smoothness: 0.0 };
+        self.smoothness(linked, state, |_, _, s| parts.smoothness += s * s);
+        parts
+    }
+
+    /// Pose prior over all frames plus the shape prior.
+    fn prior_cost(&self, state: &State) -> f64 {
+        let hand = self.eval.layout.hand;
+        let pose: f64 = state.x.chunks(self.m).map(|f| f[3..3 + hand].iter().map(|a| a * a).sum::<f64>()).sum();
+        let shape = if self.opts.fit_shape { state.betas.iter().map(|b| b * b).sum::<f64>() } else { 0.0 };
+        self.opts.pose_prior_weight * pose + self.opts.shape_prior_weight * shape
+    }
+
+    /// Calls `f(u, c, s)` for every smoothness residual `s = √(w_s D_c) Δ²x` centred on frame `u + 1`.
+    fn smoothness(&self, linked: &[bool], state: &State, mut f: impl FnMut(usize, usize, f64)) {
+        let m = self.m;
+        for u in (0..linked.len()).filter(|&u| linked[u]) {
+            for c in 0..m {
+                let d2 = state.x[u * m + c] - 2.0 * state.x[(u + 1) * m + c] + state.x[(u + 2) * m + c];
+                f(u, c, self.smooth[c].sqrt() * d2);
+            }
+        }
+    }
+
+    /// `JᵀJ` (upper triangle, in the pattern's value order), `Jᵀr` and the cost at a state.
+    fn linearise(
+        &self,
+        pattern: &Pattern,
+        linked: &[bool],
+        state: &State,
+        targets: &[IkTarget],
+    ) -> (Vec<f64>, Vec<f64>, f64) {
+        let frames: Vec<FrameLinearisation> = (0..targets.len())
+            .into_par_iter()
+            .map_init(
+                || Work::new(self.eval.layout.n),
+                |work, u| {
+                    let v = self.frame_vector(state, u);
+                    let p = self.eval.unpack(&v, &ManoParams::rest());
+                    let finite = self.eval.evaluate(&v, &p, &targets[u], work, true).is_finite();
+                    let cost = if finite { work.res.norm_squared() } else { f64::INFINITY };
+                    FrameLinearisation { cost, jtj: work.jac.tr_mul(&work.jac), jtr: work.jac.tr_mul(&work.res) }
+                },
+            )
+            .collect();
+        let mut values = vec![0.0; pattern.nnz()];
+        let mut grad = vec![0.0; pattern.dim()];
+        let mut data = 0.0;
+        for (u, lin) in frames.iter().enumerate() {
+            pattern.add_frame(&mut values, &mut grad, u, &lin.jtj, &lin.jtr);
+            data += lin.cost;
+        }
+        // Priors.
+        let (m, hand, n_frames) = (self.m, self.eval.layout.hand, targets.len());
+        for u in 0..n_frames {
+            for c in 3..3 + hand {
+                pattern.add_diagonal(&mut values, u, c, self.opts.pose_prior_weight);
+                grad[u * m + c] += self.opts.pose_prior_weight * state.x[u * m + c];
+            }
+        }
+        if self.opts.fit_shape {
+            for l in 0..NUM_BETAS {
+                pattern.add_shared_diagonal(&mut values, l, self.opts.shape_prior_weight);
+                grad[n_frames * m + l] += self.opts.shape_prior_weight * state.betas[l];
+            }
+        }
+        // Smoothness: residual √(w_s D_c) (x_u − 2 x_{u+1} + x_{u+2}), coefficients k = (1, −2, 1).
+        let k = [1.0, -2.0, 1.0];
+        let mut smoothness = 0.0;
+        self.smoothness(linked, state, |u, c, s| {
+            smoothness += s * s;
+            let sd = self.smooth[c].sqrt();
+            for a in 0..3 {
+                grad[(u + a) * m + c] += sd * k[a] * s;
+                pattern.add_diagonal(&mut values, u + a, c, self.smooth[c] * k[a] * k[a]);
+                for b in 0..a {
+                    pattern.add_lagged(&mut values, u + a, a - b, c, self.smooth[c] * k[a] * k[b]);
+                }
+            }
+        });
+        (values, grad, data + self.prior_cost(state) + smoothness)
+    }
+}
+
+/// The cost's parts.
+struct CostParts {
+    data: f64,
+    prior: f64,
+    smoothness: f64,
+}
+
+impl CostParts {
+    fn total(&self) -> f64 {
+        self.data + self.prior + self.smoothness
+    }
+}
+
+/// The axis-angle vector of the same rotation as `r` nearest to `prev` (`r`, or `r` with its angle shifted by
+/// ±2π along its axis).
+fn unwrap_rotation(r: &Vector3<f64>, prev: &Vector3<f64>) -> Vector3<f64> {
+    let theta = r.norm();
+    if theta < 1e-12 {
+        return *r;
+    }
+    let tau = std::f64::consts::TAU;
+    [*r, r * ((theta - tau) / theta), r * ((theta + tau) / theta)]
+        .into_iter()
+        .min_by(|a, b| (a - prev).norm_squared().total_cmp(&(b - prev).norm_squared()))
+        .unwrap_or(*r)
+}
+
+#[cfg(test)]
+mod tests;
