@@ -214,9 +214,7 @@ pub fn mean_acceleration(sequence: &Sequence) -> Result<f64> {
     }
     let mut sum = 0.0;
     for w in sequence.windows(3) {
-        for j in 0..joints {
-            sum += (w[0][j] - 2.0 * w[1][j] + w[2][j]).norm();
-        }
+        sum += w[0].iter().zip(&w[1]).zip(&w[2]).map(|((a, b), c)| (a - 2.0 * b + c).norm()).sum::<f64>();
     }
     Ok(sum / ((sequence.len() - 2) * joints) as f64)
 }

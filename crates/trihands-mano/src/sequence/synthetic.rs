@@ -51,8 +51,7 @@ impl Wave {
 
 /// The ground-truth parameters of every frame (see the module docs).
 pub fn smooth_motion(spec: &MotionSpec) -> Result<Vec<ManoParams>> {
-    if !(spec.fps.is_finite() && spec.fps > 0.0) || !(spec.max_frequency_hz.is_finite() && spec.max_frequency_hz >= 0.1)
-    {
+    if !(spec.fps.is_finite() && spec.fps > 0.0 && spec.max_frequency_hz.is_finite() && spec.max_frequency_hz >= 0.1) {
         return Err(ManoError::InvalidInput(format!(
             "motion needs fps > 0 and max_frequency_hz ≥ 0.1, got {} and {}",
             spec.fps, spec.max_frequency_hz
