@@ -432,7 +432,14 @@ fn load_in_memory(
     config: &PolicyConfig,
     every_nth_episode: usize,
 ) -> Result<LoadedSet<EmbodimentData>> {
-    let set = TrainSet::open(path)?;
+    let mut set = TrainSet::open(path)?;
+    // Images stored as video features (`build-human --images video`) are decoded once here (lerobot's
+    // timestamp rule; needs the `video` feature).
+    for key in std::iter::once(&source.ego_key).chain(source.wrist_key.iter()) {
+        if set.dataset.feature(key).is_some_and(|f| f.dtype == "video") {
+            set.dataset.decode_video_column(key, trihands_dataset::video::DEFAULT_TOLERANCE_S)?;
+        }
+    }
     let all = EmbodimentData::from_trainset(&set, embodiment, source, config)
         .map_err(|e| PipelineError::input(path, e.to_string()))?;
     split_set(path, all, &set.dataset.episodes, embodiment, source, set.meta.config.space, every_nth_episode)
