@@ -189,14 +189,7 @@ fn import_robot_turns_joint_space_recordings_into_camera_frame_tcp() {
 
     let rig = RobotRig::new(&RigConfig::default()).unwrap();
     let spec = EnvSpec { task: TaskKind::ALL[0], split: Split::Train, seed: 5 };
-    let config = EpisodeConfig {
-        max_steps: 600,
-        execute_steps: 1,
-        record: true,
-        stop_on_success: false,
-        max_refusals: 0,
-        stream: None,
-    };
+    let config = EpisodeConfig::demonstration();
     let outcome = run_episode(&rig, spec, &mut ScriptedExpert::new(MotionStyle::robot_expert(), 30), &config).unwrap();
     let names: Vec<String> = (1..=6).map(|i| format!("joint_{i}.pos")).chain(["gripper.pos".to_string()]).collect();
     let feature = FeatureInfo::float32(&names);

@@ -150,14 +150,7 @@ mod tests {
         let rig = RobotRig::new(&RigConfig::default()).unwrap();
         let spec = EnvSpec { task: TaskKind::ALL[0], split: Split::Train, seed: 3 };
         let mut expert = ScriptedExpert::new(MotionStyle::robot_expert(), 30);
-        let config = EpisodeConfig {
-            max_steps: 600,
-            execute_steps: 1,
-            record: true,
-            stop_on_success: false,
-            max_refusals: 0,
-            stream: None,
-        };
+        let config = EpisodeConfig::demonstration();
         let outcome = run_episode(&rig, spec, &mut expert, &config).unwrap();
         assert!(outcome.frames.len() > 30, "{} frames", outcome.frames.len());
         (rig, outcome)

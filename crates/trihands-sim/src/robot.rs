@@ -324,6 +324,14 @@ pub struct EpisodeConfig {
     pub stream: Option<StreamConfig>,
 }
 
+impl EpisodeConfig {
+    /// How a scripted-expert demonstration is recorded: one step per call, every frame kept, up to 600 steps,
+    /// the whole motion even after success, no refusal tolerated.
+    pub fn demonstration() -> Self {
+        Self { max_steps: 600, execute_steps: 1, record: true, stop_on_success: false, max_refusals: 0, stream: None }
+    }
+}
+
 /// One recorded frame: what was observed, and what was then commanded.
 #[derive(Debug, Clone)]
 pub struct RecordedFrame {

@@ -14,14 +14,7 @@ fn no_segment_of_the_experts_demonstrations_is_refused() {
     let spec = CollisionSpec::piper_on_table().expect("spec");
     rig.envelope = rig.envelope.clone().with_collision(spec.clone());
     let checker = CollisionChecker::new(&rig.model, &spec);
-    let config = EpisodeConfig {
-        max_steps: 600,
-        execute_steps: 1,
-        record: true,
-        stop_on_success: false,
-        max_refusals: 0,
-        stream: None,
-    };
+    let config = EpisodeConfig::demonstration();
     let mut segments = 0;
     let mut closest = f64::INFINITY;
     for (task, split, seed) in

@@ -237,14 +237,7 @@ pub fn record_robot_demos(out: &Path, w: &mut World, episodes: Vec<DemoEpisode>)
     let mut outcomes = Vec::new();
     for ep in &episodes {
         let mut expert = ScriptedExpert::new(expert_style(ep.style_seed.unwrap_or(ep.spec.seed)), 30);
-        let cfg = EpisodeConfig {
-            max_steps: 600,
-            execute_steps: 1,
-            record: true,
-            stop_on_success: false,
-            max_refusals: 0,
-            stream: None,
-        };
+        let cfg = EpisodeConfig::demonstration();
         let outcome = run_episode(&w.rig, ep.spec, &mut expert, &cfg)?;
         if !outcome.success {
             bail!("the scripted expert failed {:?}: {:?}", ep.spec, outcome.reason);
