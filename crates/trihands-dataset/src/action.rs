@@ -88,6 +88,7 @@ impl Grasp {
 
 /// The action-space configuration.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ActionSpace {
     /// Rotation representation.
     pub rotation: RotationRepr,

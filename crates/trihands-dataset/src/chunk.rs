@@ -34,6 +34,7 @@ pub enum ChunkEnd {
 
 /// Chunking settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ChunkConfig {
     /// Chunk length `H` (default 30).
     pub horizon: usize,

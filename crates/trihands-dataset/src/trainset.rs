@@ -52,6 +52,7 @@ pub mod keys {
 
 /// Build settings shared by both embodiments.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct BuildConfig {
     /// Action space.
     pub space: ActionSpace,
@@ -444,6 +445,7 @@ fn with_episode(err: DatasetError, e: usize) -> DatasetError {
 
 /// How a robot dataset stores the TCP pose and gripper in a float feature.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct RobotImportConfig {
     /// Feature with the commanded TCP pose in the camera frame and the commanded gripper, laid out
     /// `[x, y, z, r00, r10, r20, r01, r11, r21, gripper]` (lerobot-tiny's `action`). Default `"action"`.

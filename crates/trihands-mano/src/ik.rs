@@ -40,8 +40,9 @@ pub enum PoseSpace {
     Pca(usize),
 }
 
-/// Options of the IK solver.
+/// Options of the IK solver (in a config file, omitted fields keep their defaults).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct IkOptions {
     /// Parametrisation of the hand pose.
     pub pose_space: PoseSpace,

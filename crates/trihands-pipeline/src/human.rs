@@ -202,10 +202,10 @@ impl Default for HumanBuildConfig {
 }
 
 impl HumanBuildConfig {
-    /// Reads a JSON config (a partial file keeps the defaults of what it omits; unknown fields are refused).
+    /// Reads a config file, TOML or JSON by extension (a partial file keeps the defaults of what it omits;
+    /// unknown fields are refused).
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| PipelineError::io(path, e))?;
-        serde_json::from_str(&text).map_err(|e| PipelineError::Config { path: path.into(), message: e.to_string() })
+        crate::config::load(path)
     }
 
     fn validate(&self) -> Result<()> {

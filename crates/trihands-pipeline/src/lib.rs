@@ -8,9 +8,9 @@
 //! | stage | reads | writes |
 //! |---|---|---|
 //! | [`triangulate`] | a raw Ego-Exo4D take (`egoexo_take.json`, calibrations, detector keypoints) | triangulation parquet |
-//! | mano fit | triangulation parquet | MANO parameters, fit errors and camera-frame tool poses (parquet) |
+//! | [`fit`] (mano fit) | triangulation parquet | MANO parameters, fit errors and camera-frame tool poses (parquet) |
 //! | build human ([`human`]) | tool poses + the take's ego calibration and video | LeRobot v3.0 human training set (extent-matched images, scale alignment) |
-//! | import robot ([`joint_space`] for Piper joint recordings) | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
+//! | import robot ([`robot_import`]; [`joint_space`] for Piper joint recordings) | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
 //! | [`train`] | human and robot training sets | a run folder: resumable `last/`, selected `best/` checkpoint |
 //! | [`act`] | checkpoint + observation file | an action chunk in robot units |
 #![warn(missing_docs)]
@@ -18,10 +18,12 @@
 pub mod act;
 pub mod config;
 pub mod error;
+pub mod fit;
 pub mod human;
 pub mod joint_space;
 pub mod pose_file;
 pub mod presets;
+pub mod robot_import;
 pub mod train;
 pub mod triangulate;
 

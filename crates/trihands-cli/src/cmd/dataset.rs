@@ -12,9 +12,10 @@ use trihands_dataset::lerobot::LeRobotDataset;
 use trihands_dataset::stats::{Normalizer, OutlierMode, Scaling, Shard, StatsFile, StatsShard, merge_shards};
 use trihands_dataset::trainset::{
     BuildConfig, HumanEpisodesFile, ReachGuard, RobotImportConfig, TrainSet, build_human_guarded,
-    chunk_stats_accumulator, embodiment_label, import_robot, shard_stats,
+    chunk_stats_accumulator, embodiment_label, shard_stats,
 };
 use trihands_pipeline::human::{EgoFrames, HumanBuildConfig, HumanInputs, ImageStorage, build_human_stage};
+use trihands_pipeline::robot_import::{JointSpaceImport, RobotImportStageConfig, import_robot_set};
 
 /// Arguments of `trihands dataset`.
 #[derive(clap::Args, Debug)]
@@ -132,7 +133,7 @@ frame-aligned, upright Aria video at any uniform scale of the take's image_sizes
 ego pose end an episode; runs shorter than min_episode_frames are dropped. z_human = the median wrist depth in the \
 ego camera (the triangulated wrist with --joints TRI.parquet, else the tool origin), z_robot = \
 z_human·(H_c/f_c)·(f_s/H_s); both go to meta/trihands.json (source.scale_alignment). Settings (image size, robot \
-camera, interpolation, images png|video, hand, task, chunking, normalisation) come from --config FILE (JSON; \
+camera, interpolation, images png|video, hand, task, chunking, normalisation) come from --config FILE (TOML or JSON; \
 --print-config writes every field with its default; a partial file keeps the defaults of what it omits); \
 --rotation/--horizon/--end/--outliers/--scaling apply to --input only.")]
     BuildHuman {
@@ -157,7 +158,7 @@ camera, interpolation, images png|video, hand, task, chunking, normalisation) co
         /// Store the frames as PNG image columns or as mp4 video features (overrides the config's `images`).
         #[arg(long, value_enum)]
         images: Option<ImagesArg>,
-        /// Settings file for the take input (JSON, see below).
+        /// Settings file for the take input (TOML or JSON, see below).
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
         /// Print the take input's settings (the defaults, or --config's) as JSON and exit.
@@ -539,36 +540,41 @@ pub fn run(args: &DatasetArgs) -> anyhow::Result<()> {
             tcp_offset,
             opts,
         } => {
-            let pb = progress(3, "import-robot");
-            let mut src = LeRobotDataset::open(input)?;
-            let (mut pose_key, mut state_key) = (pose_key.clone(), state_key.clone());
-            if let (Some(joints), Some(bfc), Some(zero)) = (joints_key, base_from_camera, zero) {
-                use trihands_pipeline::joint_space::add_tcp_column;
-                let base_from_camera = trihands_pipeline::pose_file::read_pose(bfc)?;
-                let units = (*joint_units).into();
-                let model = trihands_robot::ArmModel::piper((*zero).into())?
-                    .with_flange_from_tcp(trihands_geometry::Pose::translation(0.0, 0.0, *tcp_offset));
-                pose_key = add_tcp_column(&mut src, joints, &model, &base_from_camera, units)?;
-                if let Some(k) = joint_state_key {
-                    state_key = Some(add_tcp_column(&mut src, k, &model, &base_from_camera, units)?);
-                }
-            }
-            // Carried video features are decoded into image columns (needs trihands-dataset's `video` feature).
-            for k in carry {
-                if src.feature(k).is_some_and(|f| f.dtype == "video") {
-                    src.decode_video_column(k, trihands_dataset::video::DEFAULT_TOLERANCE_S)
-                        .with_context(|| format!("decoding video feature `{k}`"))?;
-                }
-            }
-            pb.inc(1);
-            let cfg = opts.config(src.info.fps);
-            let import =
-                RobotImportConfig { pose_key, grasp_threshold: *grasp_threshold, carry: carry.clone(), state_key };
-            let set = import_robot(&src, &import, &cfg)?;
+            let joint_space = match (joints_key, base_from_camera, zero) {
+                (Some(joints_key), Some(bfc), Some(zero)) => Some(JointSpaceImport {
+                    joints_key: joints_key.clone(),
+                    joint_state_key: joint_state_key.clone(),
+                    base_from_camera: bfc.clone(),
+                    zero: (*zero).into(),
+                    units: (*joint_units).into(),
+                    tcp_offset_m: *tcp_offset,
+                }),
+                _ => None,
+            };
+            let config = RobotImportStageConfig {
+                import: RobotImportConfig {
+                    pose_key: pose_key.clone(),
+                    grasp_threshold: *grasp_threshold,
+                    carry: carry.clone(),
+                    state_key: state_key.clone(),
+                },
+                joint_space,
+                // The stage sets the chunk fps to the dataset's.
+                build: opts.config(0),
+            };
+            let pb = progress(2, "import-robot");
+            let (set, report) =
+                import_robot_set(input, &config).with_context(|| format!("importing {}", input.display()))?;
             pb.inc(1);
             set.write(out).with_context(|| format!("writing {}", out.display()))?;
             pb.finish_and_clear();
-            println!("{}: {} episodes, {} samples", out.display(), set.dataset.episodes.len(), set.len());
+            println!(
+                "{}: {} episodes, {} samples (actions from `{}`)",
+                out.display(),
+                report.episodes,
+                report.samples,
+                report.pose_key
+            );
         }
         DatasetCommand::Stats { input, out, outliers: o, scaling: s, shard } => {
             let set = TrainSet::open(input)?;

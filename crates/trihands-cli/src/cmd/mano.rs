@@ -18,13 +18,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use trihands_mano::ik::initial_guess;
 use trihands_mano::io::{read_keypoints, write_json_atomic};
-use trihands_mano::sequence::DEFAULT_SMOOTHNESS_WEIGHT;
-use trihands_mano::take_fit::{KeypointFrame, TakeFitOptions, fit_take, write_fit_parquet};
+use trihands_mano::take_fit::KeypointFrame;
 use trihands_mano::tool::{mano_to_tcp_for, tcp_pose};
 use trihands_mano::{BatchSummary, FrameFit, IkOptions, IkSolver, LoadOptions, ManoModel, PoseSpace, Side};
 use trihands_mano::{SequenceOptions, SequenceSolver};
-use trihands_triangulation::joints::Hand;
-use trihands_triangulation::take_parquet::read_take_parquet;
+use trihands_pipeline::fit::{FitHands, FitModels, FitStageConfig, fit_stage};
 
 /// Arguments of `trihands mano`.
 #[derive(clap::Args, Debug)]
@@ -47,6 +45,16 @@ enum Hands {
     Left,
 }
 
+impl From<Hands> for FitHands {
+    fn from(h: Hands) -> Self {
+        match h {
+            Hands::Both => FitHands::Both,
+            Hands::Right => FitHands::Right,
+            Hands::Left => FitHands::Left,
+        }
+    }
+}
+
 /// Which triangulated joints of a take are fitted.
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 enum FitFrame {
@@ -56,35 +64,53 @@ enum FitFrame {
     World,
 }
 
+impl From<FitFrame> for KeypointFrame {
+    fn from(f: FitFrame) -> Self {
+        match f {
+            FitFrame::Ego => KeypointFrame::EgoCamera,
+            FitFrame::World => KeypointFrame::World,
+        }
+    }
+}
+
 #[derive(clap::Subcommand, Debug)]
 enum ManoCommand {
     /// Fit MANO to per-frame 21-keypoint targets: a triangulated take (.parquet, both hands) or one hand's
     /// keypoints (.json or .csv).
     #[command(
-        after_help = "A take parquet (from `trihands triangulate`) gives a fit parquet with one row per input row: rows the triangulation dropped, rows of a hand without a model (see --hands) and rows with fewer than --min-joints joints are kept with valid = false and a status saying why. An existing --out file is replaced only when it is a MANO fit trihands wrote; the write is atomic."
+        after_help = "A take parquet (from `trihands triangulate`) gives a fit parquet with one row per input row: rows the triangulation dropped, rows of a hand without a model (see --hands) and rows with fewer than --min-joints joints are kept with valid = false and a status saying why. An existing --out file is replaced only when it is a MANO fit trihands wrote; the write is atomic. For a take, the settings (trihands_pipeline::fit::FitStageConfig: hands, frame, min_joints, warm_start, ik, sequence) come from --config FILE (TOML or JSON; --print-config writes every field with its default), and the flags given override it."
     )]
     Fit {
         /// Input: `<take>.parquet` from `trihands triangulate`, or keypoints (.json or .csv, metres; see
         /// `trihands_mano::io`).
-        keypoints: PathBuf,
+        #[arg(required_unless_present = "print_config")]
+        keypoints: Option<PathBuf>,
         /// MANO model file (.npz, or a chumpy-free .pkl). For a take: the right hand's model.
-        #[arg(long)]
-        model: PathBuf,
+        #[arg(long, required_unless_present = "print_config")]
+        model: Option<PathBuf>,
         /// Output: a .parquet for a take, JSON for a keypoint file.
-        #[arg(long)]
-        out: PathBuf,
+        #[arg(long, required_unless_present = "print_config")]
+        out: Option<PathBuf>,
+        /// Take only: the stage's settings file (TOML or JSON); flags override it.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+        /// Print a take fit's settings (the defaults, or --config's, with the flags applied) and exit; `toml`
+        /// or `json` (default).
+        #[arg(long, value_name = "FORMAT", num_args = 0..=1, default_missing_value = "json")]
+        print_config: Option<String>,
         /// Take only: the left hand's MANO model (e.g. MANO_LEFT.npz), loaded as a left model.
         #[arg(long, value_name = "FILE")]
         left_model: Option<PathBuf>,
-        /// Take only: which hands are fitted; the other hand's rows stay in the output, marked not fitted.
-        #[arg(long, value_enum, default_value_t = Hands::Both)]
-        hands: Hands,
-        /// Take only: fit the ego-camera joints (tool poses camera_from_tool) or the world joints.
-        #[arg(long, value_enum, default_value_t = FitFrame::Ego)]
-        frame: FitFrame,
-        /// Take only: fewest joints present for a hand-frame to be fitted (3 to 21).
-        #[arg(long, default_value_t = 6, value_parser = super::limits::usize_in(3, 21))]
-        min_joints: usize,
+        /// Take only: which hands are fitted (default both); the other hand's rows stay in the output, marked
+        /// not fitted.
+        #[arg(long, value_enum)]
+        hands: Option<Hands>,
+        /// Take only: fit the ego-camera joints (tool poses camera_from_tool; the default) or the world joints.
+        #[arg(long, value_enum)]
+        frame: Option<FitFrame>,
+        /// Take only: fewest joints present for a hand-frame to be fitted (3 to 21; default 6).
+        #[arg(long, value_parser = super::limits::usize_in(3, 21))]
+        min_joints: Option<usize>,
         /// Hand side (default: from the model file name).
         #[arg(long, value_enum)]
         side: Option<HandSide>,
@@ -100,17 +126,17 @@ enum ManoCommand {
         /// Warm-start every frame from the previous frame (sequential) instead of independent parallel fits.
         #[arg(long)]
         warm_start: bool,
-        /// Maximum LM iterations per frame.
-        #[arg(long, default_value_t = 50, value_parser = super::limits::usize_in(1, 100_000))]
-        max_iterations: usize,
+        /// Maximum LM iterations per frame (default 50).
+        #[arg(long, value_parser = super::limits::usize_in(1, 100_000))]
+        max_iterations: Option<usize>,
         /// Refine the per-frame fits by one sequence fit per hand: one shape β for the take, per-frame pose and
         /// translation, a temporal-smoothness term on second differences (split into runs at missing frames).
         #[arg(long)]
         sequence: bool,
-        /// With --sequence: weight of the smoothness term (0 = none; larger = smoother).
-        #[arg(long, value_name = "W", requires = "sequence", default_value_t = DEFAULT_SMOOTHNESS_WEIGHT,
-              value_parser = super::limits::f64_in(0.0, false, 1e12))]
-        smoothness: f64,
+        /// With --sequence: weight of the smoothness term (0 = none; larger = smoother; default
+        /// trihands_mano::sequence::DEFAULT_SMOOTHNESS_WEIGHT).
+        #[arg(long, value_name = "W", requires = "sequence", value_parser = super::limits::f64_in(0.0, false, 1e12))]
+        smoothness: Option<f64>,
     },
     /// Load a model file and print what it holds.
     Info {
@@ -158,6 +184,8 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             keypoints,
             model,
             out,
+            config,
+            print_config,
             left_model,
             hands,
             frame,
@@ -171,36 +199,54 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             sequence,
             smoothness,
         } => {
-            let sequence_opts =
-                sequence.then(|| SequenceOptions { smoothness_weight: *smoothness, ..SequenceOptions::default() });
-            let opts = IkOptions {
-                pose_space: pca.map_or(PoseSpace::AxisAngle, PoseSpace::Pca),
-                flat_hand_mean: !mean_hand,
-                fit_shape: *fit_shape,
-                max_iterations: *max_iterations,
-                ..IkOptions::default()
+            let mut cfg = match config {
+                Some(p) => trihands_pipeline::config::load::<FitStageConfig>(p)?,
+                None => FitStageConfig::default(),
+            };
+            // The flags given override the config file.
+            if let Some(h) = hands {
+                cfg.hands = (*h).into();
+            }
+            if let Some(f) = frame {
+                cfg.frame = (*f).into();
+            }
+            if let Some(m) = min_joints {
+                cfg.min_joints = *m;
+            }
+            if let Some(k) = pca {
+                cfg.ik.pose_space = PoseSpace::Pca(*k);
+            }
+            cfg.ik.fit_shape |= *fit_shape;
+            cfg.ik.flat_hand_mean &= !*mean_hand;
+            cfg.warm_start |= *warm_start;
+            if let Some(n) = max_iterations {
+                cfg.ik.max_iterations = *n;
+            }
+            if *sequence && cfg.sequence.is_none() {
+                cfg.sequence = Some(SequenceOptions::default());
+            }
+            if let (Some(w), Some(seq)) = (smoothness, cfg.sequence.as_mut()) {
+                seq.smoothness_weight = *w;
+            }
+            if let Some(format) = print_config {
+                let format = trihands_pipeline::config::ConfigFormat::named(format)?;
+                print!("{}", trihands_pipeline::config::render(&cfg, format)?);
+                return Ok(());
+            }
+            let (Some(keypoints), Some(model), Some(out)) = (keypoints, model, out) else {
+                anyhow::bail!("mano fit needs the input, --model and --out");
             };
             if keypoints.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet")) {
                 anyhow::ensure!(side.is_none(), "--side is for keypoint files; a take's --model is the right hand's");
-                let take = TakeInput { path: keypoints, right_model: model, left_model: left_model.as_deref() };
-                let frame = match frame {
-                    FitFrame::Ego => KeypointFrame::EgoCamera,
-                    FitFrame::World => KeypointFrame::World,
-                };
-                let fit_opts = TakeFitOptions {
-                    ik: opts,
-                    frame,
-                    min_joints: *min_joints,
-                    warm_start: *warm_start,
-                    sequence: sequence_opts,
-                };
-                return fit_take_file(&take, *hands, &fit_opts, out);
+                let models = FitModels { right: model.clone(), left: left_model.clone() };
+                return fit_take_file(keypoints, &models, &cfg, out);
             }
             anyhow::ensure!(
-                left_model.is_none() && *hands == Hands::Both,
-                "--left-model and --hands are for a take parquet; {} is a keypoint file of one hand",
+                left_model.is_none() && hands.is_none() && config.is_none(),
+                "--left-model, --hands and --config are for a take parquet; {} is a keypoint file of one hand",
                 keypoints.display()
             );
+            let (opts, sequence_opts, warm_start) = (cfg.ik, cfg.sequence, cfg.warm_start);
             let options = LoadOptions {
                 side: side.map(|s| match s {
                     HandSide::Right => Side::Right,
@@ -217,7 +263,7 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
                     .unwrap_or_else(|_| ProgressStyle::default_bar()),
             );
             bar.set_message("mano fit");
-            let fits: Vec<FrameFit> = if *warm_start {
+            let fits: Vec<FrameFit> = if warm_start {
                 let first = initial_guess(&m, &targets[0], opts.flat_hand_mean)?;
                 solver.fit_sequence(&targets, &first, |_| bar.inc(1))?
             } else {
@@ -276,58 +322,19 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
     }
 }
 
-/// The files of a take fit.
-struct TakeInput<'a> {
-    path: &'a Path,
-    right_model: &'a Path,
-    left_model: Option<&'a Path>,
-}
-
 /// `mano fit` of a take parquet: both hands (as selected), every row kept, a fit parquet out.
-fn fit_take_file(input: &TakeInput<'_>, hands: Hands, opts: &TakeFitOptions, out: &Path) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        out.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet")),
-        "the fit of a take is parquet: name --out <file>.parquet (got {})",
-        out.display()
-    );
-    anyhow::ensure!(out != input.path, "--out {} is the input take", out.display());
-    let rows = read_take_parquet(input.path)?;
-    let load = |path: &Path, side: Side| {
-        ManoModel::load_with(path, LoadOptions { side: Some(side), ..LoadOptions::default() })
-            .with_context(|| format!("loading {}", path.display()))
-    };
-    let right = if hands != Hands::Left { Some(load(input.right_model, Side::Right)?) } else { None };
-    let left = match (hands, input.left_model) {
-        (Hands::Right, _) => None,
-        (_, Some(path)) => Some(load(path, Side::Left)?),
-        (Hands::Left, None) => anyhow::bail!("--hands left needs --left-model <MANO_LEFT file>"),
-        (Hands::Both, None) => {
-            let left_rows = rows.iter().filter(|r| r.hand == Hand::Left && r.has_joints()).count();
-            anyhow::ensure!(
-                left_rows == 0,
-                "{} has {left_rows} triangulated left-hand frames: pass --left-model <MANO_LEFT file>, or \
-                 --hands right to keep them unfitted",
-                input.path.display()
-            );
-            None
-        }
-    };
-    let take = input.path.file_stem().map_or_else(|| "take".into(), |s| s.to_string_lossy().into_owned());
-    let fit = fit_take(&take, &rows, [right.as_ref(), left.as_ref()], opts)
-        .with_context(|| format!("fitting {}", input.path.display()))?;
-    write_fit_parquet(out, &fit)?;
-    for hand in Hand::BOTH {
-        let all = fit.rows.iter().filter(|r| r.hand == hand).count();
-        let errors: Vec<f64> =
-            fit.fitted().filter(|(r, _)| r.hand == hand).map(|(_, f)| f.fit.report.mean_error).collect();
-        let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+fn fit_take_file(input: &Path, models: &FitModels, cfg: &FitStageConfig, out: &Path) -> anyhow::Result<()> {
+    let report = fit_stage(input, models, cfg, out).with_context(|| format!("fitting {}", input.display()))?;
+    for hand in &report.hands {
         println!(
-            "{take} {}: {}/{all} hand-frames fitted, mean keypoint error {:.3} mm",
-            hand.name(),
-            errors.len(),
-            mean * 1e3
+            "{} {}: {}/{} hand-frames fitted, mean keypoint error {:.3} mm",
+            report.take,
+            hand.hand.name(),
+            hand.fitted,
+            hand.rows,
+            hand.mean_error_m * 1e3
         );
     }
-    println!("{} rows ({} frame) → {}", fit.rows.len(), opts.frame.name(), out.display());
+    println!("{} rows ({} frame) → {}", report.rows, report.frame.name(), out.display());
     Ok(())
 }

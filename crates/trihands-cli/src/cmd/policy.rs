@@ -529,7 +529,7 @@ fn resolve_train_config(a: &TrainArgs) -> anyhow::Result<TrainStageConfig> {
 fn train_sets(a: &TrainArgs) -> anyhow::Result<()> {
     let config = resolve_train_config(a)?;
     if let Some(format) = &a.print_config {
-        let format = if format == "toml" { ConfigFormat::Toml } else { ConfigFormat::Json };
+        let format = ConfigFormat::named(format)?;
         print!("{}", render(&config, format)?);
         return Ok(());
     }

@@ -131,7 +131,7 @@ pub fn run(args: &TriangulateArgs) -> anyhow::Result<()> {
         };
     }
     if let Some(format) = &args.print_config {
-        let format = if format == "toml" { ConfigFormat::Toml } else { ConfigFormat::Json };
+        let format = ConfigFormat::named(format)?;
         print!("{}", trihands_pipeline::config::render(&cfg, format)?);
         return Ok(());
     }
