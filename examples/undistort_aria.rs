@@ -11,8 +11,11 @@ use trihands_geometry::undistort::{Interpolation, RemapTable};
 use trihands_geometry::{CameraModel, ImageSize, Pinhole};
 
 fn main() -> Result<()> {
-    let out = std::env::args().nth(1).unwrap_or_else(|| "example-out".to_owned());
-    std::fs::create_dir_all(&out)?;
+    run(&std::env::args().nth(1).unwrap_or_else(|| "example-out".to_owned()))
+}
+
+fn run(out: &str) -> Result<()> {
+    std::fs::create_dir_all(out)?;
 
     // The real Aria RGB calibration of the MPS sample, at 1408² (raw orientation).
     let aria = trihands_geometry::calib::aria::mps_sample_rgb_1408()?;
@@ -44,4 +47,18 @@ fn main() -> Result<()> {
     );
     println!("images written to {out}/");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn writes_the_three_views() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().to_str().unwrap();
+        super::run(out).unwrap();
+        for name in ["aria_fisheye", "aria_pinhole_100deg", "aria_robot_fov"] {
+            let img = image::open(tmp.path().join(format!("{name}.png"))).unwrap();
+            assert!(img.width() > 0 && img.height() > 0, "{name}");
+        }
+    }
 }

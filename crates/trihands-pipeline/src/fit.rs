@@ -166,7 +166,8 @@ pub fn report(fit: &TakeFit) -> FitStageReport {
             hand,
             rows: fit.rows.iter().filter(|r| r.hand == hand).count(),
             fitted: errors.len(),
-            mean_error_m: errors.iter().sum::<f64>() / errors.len().max(1) as f64,
+            // (An empty sum is −0.0.)
+            mean_error_m: if errors.is_empty() { 0.0 } else { errors.iter().sum::<f64>() / errors.len() as f64 },
         }
     };
     FitStageReport {
