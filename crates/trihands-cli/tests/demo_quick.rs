@@ -97,4 +97,43 @@ fn quick_demo_runs_every_stage() {
     let again = read_rollouts(out.join("eval/rollouts.jsonl")).unwrap();
     assert_eq!(again, records, "re-running the evaluation from the checkpoints changed its results");
     assert!(std::fs::read_to_string(out.join("report-eval.md")).unwrap().contains("## Results"));
+
+    // Deploy: the demo's checkpoint closes the loop on the simulated arm in wall time (inference on its own
+    // thread), logs its episodes for `eval report` and records them as a LeRobot v3.0 dataset.
+    let (rec, log) = (dir.path().join("rollouts"), dir.path().join("robot_run.jsonl"));
+    let run = Command::new(env!("CARGO_BIN_EXE_trihands"))
+        .args([
+            "robot",
+            "run",
+            "--can",
+            "sim",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "40",
+            "--task",
+            "pull",
+            "--checkpoint",
+        ])
+        .arg(out.join("policies/cotrained"))
+        .arg("--record")
+        .arg(&rec)
+        .arg("--log")
+        .arg(&log)
+        .output()
+        .expect("running trihands robot run");
+    let said = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "robot run failed:\n{said}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert_eq!(said.matches("200 Hz loop p99 lateness").count(), 2, "{said}");
+    let logged = read_rollouts(&log).unwrap();
+    assert_eq!(logged.len(), 2);
+    assert!(logged.iter().all(|r| r.task == "pull" && r.environment == "test" && r.steps > 0 && r.steps <= 40));
+    let rollouts = LeRobotDataset::open(&rec).unwrap();
+    assert_eq!((rollouts.info.codebase_version.as_str(), rollouts.episodes.len()), ("v3.0", 2));
+    assert_eq!(rollouts.frames.len() as u64, logged.iter().map(|r| r.steps).sum::<u64>());
+    for key in ["action", "observation.state", "observation.images.head", "action.joints", "next.success"] {
+        assert!(rollouts.feature(key).is_some(), "rollouts lack {key}");
+    }
+    let report = Command::new(env!("CARGO_BIN_EXE_trihands")).args(["eval", "report"]).arg(&log).output().unwrap();
+    assert!(report.status.success() && String::from_utf8_lossy(&report.stdout).contains("| policy |"));
 }

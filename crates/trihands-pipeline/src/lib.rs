@@ -13,10 +13,12 @@
 //! | import robot ([`robot_import`]; [`joint_space`] for Piper joint recordings) | LeRobot v2.1/v3.0 robot dataset (TCP or joint space) | LeRobot v3.0 robot training set |
 //! | [`train`] | human and robot training sets | a run folder: resumable `last/`, selected `best/` checkpoint |
 //! | [`act`] | checkpoint + observation file | an action chunk in robot units |
+//! | [`deploy`] | checkpoint + the arm and its cameras (or the simulated ones) | closed-loop episodes, rollouts as LeRobot v3.0 |
 #![warn(missing_docs)]
 
 pub mod act;
 pub mod config;
+pub mod deploy;
 pub mod error;
 pub mod fit;
 pub mod human;

@@ -149,6 +149,11 @@ impl EStop {
         self.0.store(false, Ordering::SeqCst);
     }
 
+    /// The flag itself, for code that sets it from outside (a signal handler: `signal_hook::flag::register`).
+    pub fn flag(&self) -> Arc<AtomicBool> {
+        self.0.clone()
+    }
+
     /// Whether it is triggered.
     pub fn is_triggered(&self) -> bool {
         self.0.load(Ordering::SeqCst)
@@ -195,6 +200,18 @@ impl ChunkExecutor {
     /// The e-stop handle (clone it to another thread).
     pub fn estop(&self) -> EStop {
         self.estop.clone()
+    }
+
+    /// The executor obeying `estop` (shared with a signal handler, a key watcher, other executors) instead
+    /// of its own flag.
+    pub fn with_estop(mut self, estop: EStop) -> Self {
+        self.estop = estop;
+        self
+    }
+
+    /// Lateness of every 200 Hz cycle run so far (s), in order.
+    pub fn lateness_s(&self) -> &[f64] {
+        &self.lateness_s
     }
 
     /// The kinematic model.

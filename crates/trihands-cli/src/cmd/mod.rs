@@ -11,6 +11,7 @@ pub mod mano;
 pub mod plots;
 pub mod policy;
 pub mod robot;
+pub mod robot_run;
 pub mod strips;
 pub mod triangulate;
 pub mod undistort;

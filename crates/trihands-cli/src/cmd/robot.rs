@@ -85,6 +85,9 @@ impl ModelArgs {
 
 #[derive(clap::Subcommand, Debug)]
 enum RobotCommand {
+    /// Run a checkpoint closed loop on the arm (`--can sim`: the simulated arm and cameras): inference on its
+    /// own thread, chunks through IK and the safety envelope at 200 Hz, episodes logged and recorded.
+    Run(super::robot_run::RunArgs),
     /// Forward kinematics: flange and TCP pose for joint values (rad).
     Fk {
         #[command(flatten)]
@@ -266,6 +269,7 @@ fn describe(name: &str, p: &Pose) {
 /// Runs `trihands robot`.
 pub fn run(args: &RobotArgs) -> anyhow::Result<()> {
     match &args.command {
+        RobotCommand::Run(run) => super::robot_run::run(run),
         RobotCommand::Fk { model, joints: q } => {
             let arm = model.model()?;
             let q = joints(q)?;
