@@ -156,6 +156,9 @@ const TARGETS: &[(u32, &str, Goal)] = &[
     (16, "robot/collision/segment_demo_replay", Goal::MedianPerElementBelowMs(0.1)),
     (16, "robot/collision/segment_grasp_approach", Goal::MedianPerElementBelowMs(0.1)),
     (16, "robot/collision/segment_worst_random", Goal::MedianPerElementBelowMs(0.1)),
+    // The deploy loop on wall time with the demo policy on its thread: the mean over episodes of each
+    // episode's p99 lateness of the 200 Hz cycles (the bench prints the worst case and the late-chunk holds).
+    (16, "pipeline/deploy_loop_p99_lateness", Goal::TimeBelowMs(2.0)),
     // Streaming loader: 16 + 16 batches from a 1 M-frame 224² set at ≥ 2× the tiny step's rate (its peak
     // memory, ≤ 4 GB, is printed by the bench itself).
     (20, "policy/stream_loader_1m", Goal::RateTimesBench { bench: "policy/train_step_tiny", factor: 2.0 }),
