@@ -176,3 +176,56 @@ fn hand_eye_refuses_bad_pairs_files() {
     let t = run(&write("scaled.json", scaled));
     assert!(t.contains("pair 0") && t.contains("unit quaternion"), "{t}");
 }
+
+/// `robot run --oracle --can sim`: the scripted expert through the deploy loop completes the task; Ctrl-C
+/// (SIGINT) ends the run cleanly after the current step with what was done logged; wrong inputs are refused.
+#[test]
+fn robot_run_replays_the_oracle_and_stops_cleanly_on_ctrl_c() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("oracle.jsonl");
+    let said =
+        ok(&["robot", "run", "--oracle", "--can", "sim", "--task", "pull", "--max-steps", "240", "--log", s(&log)], "");
+    assert!(said.contains("1 of 1 episodes succeeded"), "{said}");
+    let line = fs::read_to_string(&log).unwrap();
+    assert!(line.contains("\"success\":true") && line.contains("\"task\":\"pull\""), "{line}");
+
+    // Ctrl-C during the first of three episodes.
+    let stopped = tmp.path().join("stopped.jsonl");
+    let child = Command::new(env!("CARGO_BIN_EXE_trihands"))
+        .args([
+            "robot",
+            "run",
+            "--oracle",
+            "--can",
+            "sim",
+            "--episodes",
+            "3",
+            "--max-steps",
+            "600",
+            "--log",
+            s(&stopped),
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let kill = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(kill.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("stopped by the operator"), "{}", text(&out));
+    let records = fs::read_to_string(&stopped).unwrap();
+    assert_eq!(records.lines().count(), 1, "the run ends with the stopped episode:\n{records}");
+
+    let err = failure(&["robot", "run", "--oracle", "--can", "can0"], "");
+    assert!(err.contains("--can can0") && err.contains("--can sim"), "{err}");
+    let err = failure(&["robot", "run", "--oracle", "--can", "sim", "--task", "stack"], "");
+    assert!(err.contains("pick or pull"), "{err}");
+    let err = failure(&["robot", "run", "--can", "sim"], "");
+    assert!(err.contains("--checkpoint"), "{err}");
+    fs::write(tmp.path().join("taken"), "").unwrap();
+    let err = failure(&["robot", "run", "--oracle", "--can", "sim", "--log", s(&tmp.path().join("taken"))], "");
+    assert!(err.contains("exists"), "{err}");
+}

@@ -56,7 +56,7 @@ fn main() {
     let tmp = tempfile::tempdir().expect("tmp");
     let run = demo_checkpoint(&rig, tmp.path());
     let config = DeployConfig { max_steps: 60, stop_on_success: false, ..DeployConfig::default() };
-    let sim = SimDeployment { rig: &rig, estop: trihands_robot::EStop::new() };
+    let sim = SimDeployment { rig: &rig, estop: trihands_robot::EStop::new(), stop: Default::default() };
     let mut logs: Vec<EpisodeLog> = Vec::new();
     let mut episode = 0u64;
     let mut g = c.benchmark_group("pipeline");

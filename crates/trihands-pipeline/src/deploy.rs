@@ -16,6 +16,8 @@
 //! and over a [`Workcell`]: what is around the arm (the cameras; in simulation also the task world and its
 //! success check, [`SimCell`]).
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -244,6 +246,8 @@ pub struct EpisodeLog {
     pub chunks: usize,
     /// Capture-to-chunk latency of every call (s).
     pub latencies_s: Vec<f64>,
+    /// Capture to the first command of each chunk (s): what the arm's reaction lags its observation by.
+    pub command_latencies_s: Vec<f64>,
     /// Times the loop had to hold for a chunk that was not ready when the previous one ended (the first
     /// call of an episode not counted).
     pub inference_waits: usize,
@@ -266,7 +270,16 @@ pub struct Deployment<'a, B: CanBus, C: Clock> {
     pub base_from_camera: Pose,
     /// Fully open gripper (m), for the observed opening fraction.
     pub gripper_open_m: f64,
+    /// A clean stop (Ctrl-C): the episode ends after the current step and the arm holds where it is (the
+    /// e-stop, [`ChunkExecutor::estop`], is the hard one: the arm's quick stop).
+    pub stop: Arc<AtomicBool>,
 }
+
+/// How long the arm holds its last command after a clean stop, before the episode returns.
+const STOP_HOLD: Duration = Duration::from_millis(500);
+
+/// Why an episode ended after a clean stop.
+pub const STOPPED: &str = "stopped by the operator";
 
 impl<B: CanBus, C: Clock> Deployment<'_, B, C> {
     fn feedback(&mut self) -> Result<ArmFeedback> {
@@ -302,6 +315,25 @@ impl<B: CanBus, C: Clock> Deployment<'_, B, C> {
                 self.driver.command_joints(&q, g)?;
             }
         }
+    }
+}
+
+impl<B: CanBus, C: Clock> Deployment<'_, B, C> {
+    /// Holds the last command at the loop rate for `duration`.
+    fn hold(&mut self, duration: Duration, lateness: &mut Vec<f64>) -> Result<()> {
+        let period = Duration::from_secs_f64(1.0 / self.executor.config().loop_rate_hz);
+        let start = self.driver.now();
+        let mut deadline = start;
+        while deadline < start + duration {
+            deadline += period;
+            self.driver.clock_mut().sleep_until(deadline);
+            lateness.push(self.driver.now().saturating_sub(deadline).as_secs_f64());
+            self.driver.poll()?;
+            if let Some((q, g)) = self.driver.last_command() {
+                self.driver.command_joints(&q, g)?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -377,6 +409,14 @@ pub fn run_episode<B: CanBus, C: Clock>(
         for (k, step) in chunk.iter().take(run).enumerate() {
             if log.steps >= config.max_steps {
                 break 'episode;
+            }
+            if arm.stop.load(Ordering::SeqCst) {
+                arm.hold(STOP_HOLD, &mut hold_lateness)?;
+                log.reason = Some(STOPPED.into());
+                break 'episode;
+            }
+            if k == 0 {
+                log.command_latencies_s.push(reply.captured_at.elapsed().as_secs_f64());
             }
             if !asked && k + lead >= run {
                 let (frame, fb, at) = observe(arm, cell)?;

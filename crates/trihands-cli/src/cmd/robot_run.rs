@@ -6,6 +6,8 @@
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, bail};
 use trihands_pipeline::act::{ActConfig, Actor};
@@ -83,10 +85,11 @@ pub struct RunArgs {
     name: String,
 }
 
-/// E-stop sources: SIGINT/SIGTERM always; Enter or stdin closing when stdin is a terminal.
-fn install_estop(estop: &EStop) -> anyhow::Result<()> {
+/// Ctrl-C and SIGTERM: the clean stop (the arm holds, the run ends). From a terminal, Enter or closing stdin:
+/// the e-stop (the arm's quick stop).
+fn install_stops(estop: &EStop, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, estop.flag()).context("installing the Ctrl-C e-stop")?;
+        signal_hook::flag::register(signal, stop.clone()).context("installing the Ctrl-C stop")?;
     }
     if std::io::stdin().is_terminal() {
         let estop = estop.clone();
@@ -96,19 +99,24 @@ fn install_estop(estop: &EStop) -> anyhow::Result<()> {
             let _ = std::io::stdin().read_line(&mut line);
             estop.trigger();
         });
-        eprintln!("e-stop: press Enter (or Ctrl-C)");
+        eprintln!("e-stop: press Enter; Ctrl-C stops cleanly (the arm holds)");
     }
     Ok(())
 }
 
 fn summary(i: usize, spec: &EnvSpec, log: &EpisodeLog) -> String {
-    let mut lat = log.latencies_s.clone();
-    lat.sort_by(f64::total_cmp);
-    let median = lat.get(lat.len() / 2).copied().unwrap_or(0.0);
-    let worst = lat.last().copied().unwrap_or(0.0);
+    let stats = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        (v.get(v.len() / 2).copied().unwrap_or(0.0), v.last().copied().unwrap_or(0.0))
+    };
+    let (median, worst) = stats(&log.latencies_s);
+    let (to_command, _) = stats(&log.command_latencies_s);
+
     let t = &log.timing;
     format!(
-        "episode {i} ({} {} seed {}): {} after {} steps; {} chunks, latency median {:.1} ms, worst {:.1} ms; \
+        "episode {i} ({} {} seed {}): {} after {} steps; {} chunks, latency median {:.1} ms, worst {:.1} ms, capture \
+         to first command median {:.0} ms; \
          {} waits for a late chunk ({:.0} ms); 200 Hz loop p99 lateness {:.2} ms, worst {:.2} ms, {} overruns in {} \
          cycles{}",
         spec.task.name(),
@@ -123,6 +131,7 @@ fn summary(i: usize, spec: &EnvSpec, log: &EpisodeLog) -> String {
         log.chunks,
         median * 1e3,
         worst * 1e3,
+        to_command * 1e3,
         log.inference_waits,
         log.wait_s * 1e3,
         t.p99_late_s * 1e3,
@@ -166,9 +175,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         Some(dir) => Box::new(Actor::load(dir, act).with_context(|| format!("loading {}", dir.display()))?),
         None => Box::new(ExpertPolicy::new(&rig, &specs, 30, args.execute_steps.unwrap_or(15))?),
     };
-    let estop = EStop::new();
-    install_estop(&estop)?;
-    let sim = SimDeployment { rig: &rig, estop };
+    let (estop, stop) = (EStop::new(), Arc::new(AtomicBool::new(false)));
+    install_stops(&estop, &stop)?;
+    let sim = SimDeployment { rig: &rig, estop, stop };
     let logs =
         run_sim_episodes(policy, &sim, &specs, &config, &mut |i, log| println!("{}", summary(i, &specs[i], log)))?;
     let successes = logs.iter().filter(|l| l.success == Some(true)).count();

@@ -108,8 +108,10 @@ impl Workcell for SimCell {
 pub struct SimDeployment<'a> {
     /// The robot rig (cameras, placement, envelope, executor settings).
     pub rig: &'a RobotRig,
-    /// The e-stop every episode's executor obeys (Ctrl-C, a key press).
+    /// The e-stop every episode's executor obeys (a key press: the arm's quick stop).
     pub estop: EStop,
+    /// The clean stop (Ctrl-C): the episode ends holding the arm, and no further episode starts.
+    pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 /// Runs one episode per environment of `specs` with `actor` on the simulated arm; `on_episode` is told each
@@ -143,13 +145,18 @@ pub fn run_sim_episodes(
             executor: &mut executor,
             base_from_camera: rig.world_from_ego,
             gripper_open_m: rig.open_m(),
+            stop: sim.stop.clone(),
         };
         let log = run_episode(&mut deployment, &mut inference, &mut cell, config, i);
         let _ = driver.shutdown();
         drop(handle);
         let log = log?;
         on_episode(i, &log);
+        let stopped = log.reason.as_deref() == Some(super::STOPPED);
         logs.push(log);
+        if stopped {
+            break;
+        }
     }
     Ok(logs)
 }
@@ -173,7 +180,7 @@ mod tests {
             TaskKind::ALL.iter().map(|&task| EnvSpec { task, split: Split::Test, seed: 3 }).collect();
         let policy = ExpertPolicy::new(&rig, &specs, 30, 15).unwrap();
         let config = DeployConfig { max_steps: 240, record: true, ..DeployConfig::default() };
-        let sim = SimDeployment { rig: &rig, estop: trihands_robot::EStop::new() };
+        let sim = SimDeployment { rig: &rig, estop: trihands_robot::EStop::new(), stop: Default::default() };
         let logs = run_sim_episodes(Box::new(policy), &sim, &specs, &config, &mut |_, _| {}).unwrap();
         for (log, spec) in logs.iter().zip(&specs) {
             assert_eq!(log.success, Some(true), "{spec:?}: {log:?}");
