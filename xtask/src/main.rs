@@ -84,6 +84,10 @@ fn ci(root: &Path) -> Result<()> {
     if deps::package_has_feature(root, "trihands-robot", "socketcan")? {
         run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "socketcan"])?;
     }
+    // The V4L2 camera source only has to build here (pure Rust, no system libraries; CI has no camera).
+    if deps::package_has_feature(root, "trihands-robot", "v4l2")? {
+        run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "v4l2"])?;
+    }
     // The optional video decoder builds against the system FFmpeg; the script installs it (idempotent, no apt
     // run when everything is present), then the feature is linted and its tests run against the PyAV golden.
     if deps::package_has_feature(root, "trihands-dataset", "video")? {

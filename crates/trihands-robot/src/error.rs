@@ -2,6 +2,7 @@
 
 use std::path::PathBuf;
 
+use crate::camera::CameraError;
 use crate::protocol::ProtocolError;
 use crate::safety::SafetyViolation;
 
@@ -34,6 +35,9 @@ pub enum RobotError {
     /// parry could not answer a collision query.
     #[error("collision query: {0}")]
     CollisionQuery(#[from] crate::collision::QueryError),
+    /// A camera source failed (or a finite one ended: [`CameraError::EndOfStream`]).
+    #[error("camera: {0}")]
+    Camera(#[from] CameraError),
     /// The CAN bus failed.
     #[error("CAN bus: {0}")]
     Bus(String),

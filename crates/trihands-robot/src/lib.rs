@@ -35,6 +35,9 @@
 //! * Hand-eye calibration ([`hand_eye`]) follows OpenCV's `calibrateHandEye` (Tsai–Lenz, Park–Martin) and
 //!   refuses what OpenCV answers with garbage or the identity: fewer than 3 pairs, rotations about one axis.
 //!   The arm's stored limits and speeds ([`arm_config`]) are only written after validation and always read back.
+//! * Camera frames for deployment come from a [`camera::CameraSource`]: [`camera::FramesFolderSource`] replays
+//!   a frames folder, `camera::V4l2Camera` (feature `v4l2`) reads a UVC/USB camera; a finite source ends with
+//!   [`camera::CameraError::EndOfStream`], never a panic.
 //! * The action-chunk type ([`executor::ActionChunk`]: camera-frame TCP poses + [`executor::Grasp`]) is
 //!   defined here, to be aligned with the dataset crate later.
 //!
@@ -56,6 +59,7 @@
 
 pub mod arm_config;
 pub mod bus;
+pub mod camera;
 pub mod clock;
 pub mod collision;
 pub mod driver;
@@ -70,6 +74,7 @@ pub mod sim;
 pub mod stream;
 
 pub use bus::{CanBus, InMemoryBus, InMemoryEndpoint};
+pub use camera::{AtEnd, CameraError, CameraSource, Frame, FramesFolderSource};
 pub use clock::{Clock, SimClock, SystemClock};
 pub use driver::{DriverConfig, PiperDriver};
 pub use error::{Result, RobotError};
