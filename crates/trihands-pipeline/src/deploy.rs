@@ -32,9 +32,11 @@ use trihands_robot::{ActionStep, CanBus, ChunkExecutor, Clock, Joints, PiperDriv
 use crate::act::{ActConfig, Actor, ChunkStep, RobotFrame};
 use crate::error::{PipelineError, Result};
 
+mod cameras;
 mod record;
 mod sim;
 
+pub use cameras::CameraCell;
 pub use record::{RolloutEpisode, RolloutFrame, write_rollout_dataset};
 pub use sim::{ExpertPolicy, SimCell, SimDeployment, run_sim_episodes};
 

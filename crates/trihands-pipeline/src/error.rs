@@ -49,6 +49,14 @@ pub enum PipelineError {
     /// The policy.
     #[error(transparent)]
     Policy(#[from] trihands_policy::PolicyError),
+    /// A camera failed, stalled or ended while the loop needed it.
+    #[error("camera {camera}: {message}")]
+    Camera {
+        /// The camera's name.
+        camera: String,
+        /// What happened.
+        message: String,
+    },
     /// The arm (kinematics).
     #[error(transparent)]
     Robot(#[from] trihands_robot::RobotError),
