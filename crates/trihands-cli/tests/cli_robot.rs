@@ -220,7 +220,9 @@ fn robot_run_replays_the_oracle_and_stops_cleanly_on_ctrl_c() {
     assert_eq!(records.lines().count(), 1, "the run ends with the stopped episode:\n{records}");
 
     let err = failure(&["robot", "run", "--oracle", "--can", "can0"], "");
-    assert!(err.contains("--can can0") && err.contains("--can sim"), "{err}");
+    assert!(err.contains("runs from a terminal"), "{err}");
+    let err = failure(&["robot", "run", "--oracle", "--can", "sim", "--camera", "head=frames:x"], "");
+    assert!(err.contains("`ego` and `wrist`"), "{err}");
     let err = failure(&["robot", "run", "--oracle", "--can", "sim", "--task", "stack"], "");
     assert!(err.contains("pick or pull"), "{err}");
     let err = failure(&["robot", "run", "--can", "sim"], "");

@@ -136,4 +136,26 @@ fn quick_demo_runs_every_stage() {
     }
     let report = Command::new(env!("CARGO_BIN_EXE_trihands")).args(["eval", "report"]).arg(&log).output().unwrap();
     assert!(report.status.success() && String::from_utf8_lossy(&report.stdout).contains("| policy |"));
+
+    // The real-camera path (capture threads, resizing to the policy's input) with replayed frames.
+    let frames = dir.path().join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    for k in 0..3u8 {
+        image::RgbImage::from_pixel(64, 48, image::Rgb([40 * k, 90, 160]))
+            .save(frames.join(format!("frame_00000{k}.png")))
+            .unwrap();
+    }
+    let spec = format!("frames:{}", frames.display());
+    let run = Command::new(env!("CARGO_BIN_EXE_trihands"))
+        .args(["robot", "run", "--can", "sim", "--max-steps", "30", "--checkpoint"])
+        .arg(out.join("policies/cotrained"))
+        .args(["--camera", &format!("ego={spec}"), "--camera", &format!("wrist={spec}")])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success() && said.contains("ended after 30 steps"),
+        "{said}{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
 }

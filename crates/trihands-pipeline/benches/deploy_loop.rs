@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, SamplingMode};
 use trihands_pipeline::act::{ActConfig, Actor};
-use trihands_pipeline::deploy::{DeployConfig, EpisodeLog, SimDeployment, run_sim_episodes};
+use trihands_pipeline::deploy::{DeployConfig, EpisodeLog, SimDeployment, run_sim_episodes, sim_cells};
 use trihands_pipeline::presets::PolicyPreset;
 use trihands_pipeline::robot_import::{RobotImportStageConfig, import_robot_stage};
 use trihands_pipeline::train::{Existing, TrainStageConfig, ValidationConfig, train};
@@ -70,7 +70,8 @@ fn main() {
                 let spec = EnvSpec { task, split: Split::Test, seed: episode };
                 episode += 1;
                 let mut got =
-                    run_sim_episodes(Box::new(actor), &sim, &[spec], &config, &mut |_, _| {}).expect("an episode");
+                    run_sim_episodes(Box::new(actor), &sim, &[spec], &config, &mut sim_cells(&rig), &mut |_, _| {})
+                        .expect("an episode");
                 let log = got.remove(0);
                 total += Duration::from_secs_f64(log.timing.p99_late_s);
                 logs.push(log);

@@ -38,7 +38,7 @@ mod sim;
 
 pub use cameras::CameraCell;
 pub use record::{RolloutEpisode, RolloutFrame, write_rollout_dataset};
-pub use sim::{ExpertPolicy, SimCell, SimDeployment, run_sim_episodes};
+pub use sim::{CellFactory, ExpertPolicy, SimCell, SimDeployment, run_sim_episodes, sim_cells};
 
 /// How the loop runs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -478,4 +478,29 @@ pub fn run_episode<B: CanBus, C: Clock>(
     lateness.extend(hold_lateness);
     log.timing = LoopTiming::from_lateness(timing.period_s, lateness);
     Ok(log)
+}
+
+/// Runs `episodes` episodes on one brought-up arm in one workcell (a real cell: the scene is reset by the
+/// operator between episodes). After each, `between` may set the episode's success (the operator's mark)
+/// and says whether to go on. A clean stop ends the run after the stopped episode; the arm then holds.
+pub fn run_arm_episodes<B: CanBus, C: Clock>(
+    policy: Box<dyn ChunkPolicy>,
+    arm: &mut Deployment<'_, B, C>,
+    cell: &mut dyn Workcell,
+    episodes: usize,
+    config: &DeployConfig,
+    between: &mut dyn FnMut(usize, &mut EpisodeLog) -> Result<bool>,
+) -> Result<Vec<EpisodeLog>> {
+    let mut inference = InferenceThread::spawn(policy)?;
+    let mut logs = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        let mut log = run_episode(arm, &mut inference, cell, config, i)?;
+        let stopped = log.reason.as_deref() == Some(STOPPED);
+        let go_on = between(i, &mut log)?;
+        logs.push(log);
+        if stopped || !go_on {
+            break;
+        }
+    }
+    Ok(logs)
 }

@@ -324,7 +324,14 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
 
 /// `mano fit` of a take parquet: both hands (as selected), every row kept, a fit parquet out.
 fn fit_take_file(input: &Path, models: &FitModels, cfg: &FitStageConfig, out: &Path) -> anyhow::Result<()> {
-    let report = fit_stage(input, models, cfg, out).with_context(|| format!("fitting {}", input.display()))?;
+    let report = fit_stage(input, models, cfg, out).with_context(|| {
+        let hint = if models.left.is_none() && cfg.hands == FitHands::Both {
+            " (for left-hand frames pass --left-model <MANO_LEFT file>, or --hands right to keep them unfitted)"
+        } else {
+            ""
+        };
+        format!("fitting {}{hint}", input.display())
+    })?;
     for hand in &report.hands {
         println!(
             "{} {}: {}/{} hand-frames fitted, mean keypoint error {:.3} mm",

@@ -7,10 +7,14 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use trihands_robot::camera::{AtEnd, CameraSource, FramesFolderSource};
 
 use anyhow::{Context, bail};
 use trihands_pipeline::act::{ActConfig, Actor};
+use trihands_pipeline::deploy::{CameraCell, Deployment, Workcell, run_arm_episodes, sim_cells};
 use trihands_pipeline::deploy::{
     ChunkPolicy, DeployConfig, EpisodeLog, ExpertPolicy, RolloutEpisode, SimDeployment, run_sim_episodes,
     write_rollout_dataset,
@@ -35,8 +39,15 @@ pub enum SplitArg {
 synthetic world's renderer (the rig of `trihands demo`); the checkpoint must be trained on that rig's images \
 (the demo's `policies/<arm>`, or `policy train` on its datasets). Each episode prints its outcome, the policy \
 calls' capture-to-chunk latency, how often the loop had to hold for a late chunk, and the 200 Hz loop's \
-lateness (p99, worst, overruns). A real arm (--can can0) needs camera sources for its ego and wrist cameras; \
-until they are wired in, only `sim` runs.")]
+lateness (p99, worst, overruns).
+
+A real arm (--can can0, a build with the `socketcan` feature) needs --camera ego=SPEC (and wrist=SPEC when the \
+policy has a wrist camera), --base-from-camera (the hand-eye result) and --zero. SPEC is a V4L2 device \
+(/dev/video0; a build with the `v4l2` feature) or frames:DIR (a folder of frames replayed at --camera-fps). \
+Frames are resized to the policy's input. It runs from a terminal: Enter (or closing stdin) is the e-stop during an \
+episode; after each episode you mark success (y/n) and start the next one; at the end the arm holds its last \
+pose. With --can sim, --camera replaces the synthetic cameras (replays through the real-camera path; the \
+simulated task then has no success check).")]
 pub struct RunArgs {
     /// A checkpoint folder, or a training run folder (its `best/`); it must record its training sets (the demo's
     /// and `policy train`'s checkpoints do).
@@ -83,6 +94,109 @@ pub struct RunArgs {
     /// The policy's name in the rollout log.
     #[arg(long, default_value = "policy")]
     name: String,
+    /// A camera: `ego=SPEC` or `wrist=SPEC`, SPEC a V4L2 device (`/dev/video0`) or `frames:DIR`.
+    #[arg(long, value_name = "NAME=SPEC")]
+    camera: Vec<String>,
+    /// Requested camera size for V4L2 devices.
+    #[arg(long, default_value = "640x480", value_name = "WxH")]
+    camera_size: String,
+    /// Camera frame rate (V4L2 request; the pace of a frames folder).
+    #[arg(long, default_value_t = 30, value_parser = super::limits::usize_in(1, 1000))]
+    camera_fps: usize,
+    /// A real arm: the ego camera's pose in the arm's base frame (a pose file, e.g. from calibrate-hand-eye).
+    #[arg(long, value_name = "FILE")]
+    base_from_camera: Option<PathBuf>,
+    /// A real arm: its firmware's joint-zero convention.
+    #[arg(long, value_enum)]
+    zero: Option<super::robot::Zero>,
+}
+
+/// Opens one camera from its SPEC.
+fn open_camera(spec: &str, size: (u32, u32), fps: usize) -> anyhow::Result<Box<dyn CameraSource>> {
+    if let Some(dir) = spec.strip_prefix("frames:") {
+        let source = FramesFolderSource::open(dir, AtEnd::Loop)?.paced(fps as f64)?;
+        return Ok(Box::new(source));
+    }
+    open_v4l2(spec, size, fps)
+}
+
+#[cfg(feature = "v4l2")]
+fn open_v4l2(device: &str, (width, height): (u32, u32), fps: usize) -> anyhow::Result<Box<dyn CameraSource>> {
+    use trihands_robot::camera::{V4l2Camera, V4l2Config};
+    let config = V4l2Config { width, height, fps: fps as u32, ..V4l2Config::new(device) };
+    Ok(Box::new(V4l2Camera::open(&config)?))
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn open_v4l2(device: &str, _size: (u32, u32), _fps: usize) -> anyhow::Result<Box<dyn CameraSource>> {
+    bail!("camera {device}: live cameras need a build with the `v4l2` feature (or use frames:DIR)")
+}
+
+/// The cameras of `--camera`: (ego, wrist).
+type Cameras = (Box<dyn CameraSource>, Option<Box<dyn CameraSource>>);
+
+fn cameras(args: &RunArgs) -> anyhow::Result<Option<Cameras>> {
+    if args.camera.is_empty() {
+        return Ok(None);
+    }
+    let size = args
+        .camera_size
+        .split_once('x')
+        .and_then(|(w, h)| Some((w.parse().ok()?, h.parse().ok()?)))
+        .filter(|&(w, h): &(u32, u32)| w > 0 && h > 0)
+        .with_context(|| format!("--camera-size {}: use WxH, e.g. 640x480", args.camera_size))?;
+    let (mut ego, mut wrist) = (None, None);
+    for c in &args.camera {
+        let (name, spec) = c.split_once('=').with_context(|| format!("--camera {c}: use ego=SPEC or wrist=SPEC"))?;
+        let slot = match name {
+            "ego" => &mut ego,
+            "wrist" => &mut wrist,
+            other => bail!("--camera {other}=…: the cameras are `ego` and `wrist`"),
+        };
+        anyhow::ensure!(slot.is_none(), "--camera {name} is given twice");
+        *slot = Some(open_camera(spec, size, args.camera_fps).with_context(|| format!("opening camera {name}"))?);
+    }
+    let ego = ego.context("--camera ego=SPEC is required when cameras are given")?;
+    Ok(Some((ego, wrist)))
+}
+
+/// Reads the operator's lines: during an episode any line (or the end of input) is the e-stop; between
+/// episodes lines answer the prompts.
+struct Operator {
+    in_episode: Arc<AtomicBool>,
+    answers: std::sync::mpsc::Receiver<Option<String>>,
+}
+
+impl Operator {
+    fn start(estop: &EStop) -> Self {
+        let in_episode = Arc::new(AtomicBool::new(false));
+        let (tx, answers) = std::sync::mpsc::channel();
+        let (flag, estop) = (in_episode.clone(), estop.clone());
+        std::thread::spawn(move || {
+            loop {
+                let mut line = String::new();
+                let read = std::io::stdin().read_line(&mut line);
+                let ended = !matches!(read, Ok(n) if n > 0);
+                if ended || flag.load(Ordering::SeqCst) {
+                    estop.trigger();
+                }
+                if tx.send((!ended).then(|| line.trim().to_owned())).is_err() || ended {
+                    return;
+                }
+            }
+        });
+        Self { in_episode, answers }
+    }
+
+    /// Asks `question` and returns the answer (`None`: stdin closed).
+    fn ask(&self, question: &str) -> Option<String> {
+        eprint!("{question} ");
+        // Lines typed during the episode (the e-stop) are not answers.
+        while let Ok(stale) = self.answers.try_recv() {
+            stale.as_ref()?;
+        }
+        self.answers.recv().ok().flatten()
+    }
 }
 
 /// Ctrl-C and SIGTERM: the clean stop (the arm holds, the run ends). From a terminal, Enter or closing stdin:
@@ -145,11 +259,7 @@ fn summary(i: usize, spec: &EnvSpec, log: &EpisodeLog) -> String {
 /// Runs `trihands robot run`.
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if args.can != "sim" {
-        bail!(
-            "--can {}: a real arm needs its camera sources wired into `robot run`, which is not done yet; \
-             run `--can sim`, or `robot replay` for recorded chunks on the arm",
-            args.can
-        );
+        return run_arm(args);
     }
     let task = TaskKind::from_name(&args.task).with_context(|| format!("--task {}: use pick or pull", args.task))?;
     for p in [&args.record, &args.log].into_iter().flatten() {
@@ -178,14 +288,32 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let (estop, stop) = (EStop::new(), Arc::new(AtomicBool::new(false)));
     install_stops(&estop, &stop)?;
     let sim = SimDeployment { rig: &rig, estop, stop };
-    let logs =
-        run_sim_episodes(policy, &sim, &specs, &config, &mut |i, log| println!("{}", summary(i, &specs[i], log)))?;
+    let mut report = |i: usize, log: &EpisodeLog| println!("{}", summary(i, &specs[i], log));
+    let logs = match cameras(args)? {
+        None => run_sim_episodes(policy, &sim, &specs, &config, &mut sim_cells(&rig), &mut report)?,
+        Some((ego, wrist)) => {
+            anyhow::ensure!(args.episodes == 1, "with --can sim and --camera, run one episode");
+            let (e, w) = policy_sizes(args.checkpoint.as_deref())?;
+            let mut cell = Some(CameraCell::start(ego, wrist, e, w, CAMERA_MAX_AGE)?);
+            let mut cells = |_: usize, _: &EnvSpec| -> trihands_pipeline::Result<Box<dyn Workcell>> {
+                cell.take().map(|c| Box::new(c) as Box<dyn Workcell>).ok_or_else(|| {
+                    trihands_pipeline::PipelineError::InvalidConfig("replayed cameras run one episode".into())
+                })
+            };
+            run_sim_episodes(policy, &sim, &specs, &config, &mut cells, &mut report)?
+        }
+    };
     let successes = logs.iter().filter(|l| l.success == Some(true)).count();
     println!("{successes} of {} episodes succeeded", logs.len());
+    write_outputs(args, &logs, &specs)
+}
+
+/// `--log` and `--record`.
+fn write_outputs(args: &RunArgs, logs: &[EpisodeLog], specs: &[EnvSpec]) -> anyhow::Result<()> {
     if let Some(path) = &args.log {
         let records: Vec<RolloutRecord> = logs
             .iter()
-            .zip(&specs)
+            .zip(specs)
             .enumerate()
             .map(|(i, (log, spec))| RolloutRecord {
                 policy: args.name.clone(),
@@ -205,16 +333,103 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     }
     if let Some(dir) = &args.record {
         let episodes: Vec<RolloutEpisode> = logs
-            .into_iter()
-            .zip(&specs)
+            .iter()
+            .zip(specs)
             .map(|(log, spec)| RolloutEpisode {
                 task: spec.task.instruction().into(),
                 success: log.success == Some(true),
-                frames: log.frames,
+                frames: log.frames.clone(),
             })
             .collect();
         write_rollout_dataset(&episodes, 30, dir).with_context(|| format!("writing {}", dir.display()))?;
         println!("rollouts (LeRobot v3.0) → {}", dir.display());
     }
     Ok(())
+}
+
+/// A camera frame older than this when observed means the camera stalled.
+const CAMERA_MAX_AGE: Duration = Duration::from_millis(300);
+
+/// The policy's ego and wrist input sizes.
+fn policy_sizes(checkpoint: Option<&std::path::Path>) -> anyhow::Result<(u32, u32)> {
+    let dir = checkpoint.context("replayed or live cameras need --checkpoint (the oracle does not look)")?;
+    let policy = trihands_policy::Policy::load(
+        &trihands_pipeline::train::checkpoint_of(dir),
+        &trihands_policy::device::parse_device("flex")?,
+    )?;
+    let c = policy.config();
+    Ok((c.vision.image_size as u32, c.wrist_image_size as u32))
+}
+
+/// `robot run --can IFACE`: the real arm from a terminal, the operator marking each episode.
+fn run_arm(args: &RunArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        std::io::stdin().is_terminal(),
+        "robot run on a real arm runs from a terminal: Enter is its e-stop, and you mark each episode"
+    );
+    let checkpoint = args.checkpoint.as_ref().context("a real arm runs a --checkpoint (--oracle is sim only)")?;
+    let bfc = args.base_from_camera.as_ref().context("a real arm needs --base-from-camera FILE")?;
+    let zero = args.zero.context("a real arm needs --zero (its firmware's joint-zero convention)")?;
+    for p in [&args.record, &args.log].into_iter().flatten() {
+        anyhow::ensure!(!p.exists(), "{} exists; rollouts are written to a new path", p.display());
+    }
+    let (ego, wrist) = cameras(args)?.context("a real arm needs --camera ego=SPEC")?;
+    let base_from_camera = trihands_pipeline::pose_file::read_pose(bfc)?;
+    let (ego_size, wrist_size) = policy_sizes(Some(checkpoint))?;
+    let mut cell = CameraCell::start(ego, wrist, ego_size, wrist_size, CAMERA_MAX_AGE)?;
+    let act = ActConfig { zero_noise: !args.noise, seed: args.seed, ..ActConfig::default() };
+    let actor = Actor::load(checkpoint, act.clone()).with_context(|| format!("loading {}", checkpoint.display()))?;
+    let model = trihands_robot::ArmModel::piper(zero.into())?;
+    let driver_cfg = trihands_robot::DriverConfig { expected_zero: Some(zero.into()), ..Default::default() };
+    let bus = trihands_robot::bus::open_socketcan(&args.can)?;
+    let mut driver = trihands_robot::PiperDriver::new(bus, trihands_robot::SystemClock::new(), driver_cfg);
+    let (estop, stop) = (EStop::new(), Arc::new(AtomicBool::new(false)));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone()).context("installing the Ctrl-C stop")?;
+    }
+    let operator = Operator::start(&estop);
+    let exec_cfg = trihands_robot::ExecutorConfig {
+        execute_steps: args.execute_steps.unwrap_or(actor.execute()),
+        ..trihands_robot::ExecutorConfig::default()
+    };
+    let mut executor =
+        trihands_robot::ChunkExecutor::new(model, base_from_camera, exec_cfg.clone(), Default::default())
+            .with_estop(estop.clone());
+    let question = format!("{}: bring up the arm on {}? [y/N]", checkpoint.display(), args.can);
+    if operator.ask(&question).as_deref() != Some("y") {
+        bail!("not confirmed; nothing was sent");
+    }
+    driver.bring_up()?;
+    let config = DeployConfig {
+        execute_steps: args.execute_steps,
+        max_steps: args.max_steps,
+        lead_steps: args.lead_steps,
+        record: args.record.is_some(),
+        act,
+        ..DeployConfig::default()
+    };
+    let mut deployment = Deployment {
+        driver: &mut driver,
+        executor: &mut executor,
+        base_from_camera,
+        gripper_open_m: exec_cfg.gripper_open_m,
+        stop,
+    };
+    let task = TaskKind::from_name(&args.task).unwrap_or(TaskKind::Pick);
+    let spec = EnvSpec { task, split: Split::Test, seed: 0 };
+    operator.in_episode.store(true, Ordering::SeqCst);
+    let mut between = |i: usize, log: &mut EpisodeLog| -> trihands_pipeline::Result<bool> {
+        operator.in_episode.store(false, Ordering::SeqCst);
+        println!("{}", summary(i, &spec, log));
+        log.success = Some(operator.ask(&format!("episode {i}: success? [y/n]")).as_deref() == Some("y"));
+        let more = i + 1 < args.episodes
+            && operator.ask("reset the scene; Enter starts the next episode, q ends the run").as_deref() != Some("q");
+        operator.in_episode.store(more, Ordering::SeqCst);
+        Ok(more)
+    };
+    let logs = run_arm_episodes(Box::new(actor), &mut deployment, &mut cell, args.episodes, &config, &mut between)?;
+    let marked = logs.iter().filter(|l| l.success == Some(true)).count();
+    println!("the arm holds its last pose; {marked} of {} episodes marked successful", logs.len());
+    let specs = vec![spec; logs.len()];
+    write_outputs(args, &logs, &specs)
 }

@@ -114,13 +114,24 @@ pub struct SimDeployment<'a> {
     pub stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
-/// Runs one episode per environment of `specs` with `actor` on the simulated arm; `on_episode` is told each
-/// finished one. An e-stop ends the run with [`trihands_robot::RobotError::EmergencyStop`].
+/// The workcell of each simulated episode: the synthetic world of its environment ([`SimCell`]), or (for
+/// replays through the real-camera path) anything else.
+pub type CellFactory<'a> = dyn FnMut(usize, &EnvSpec) -> Result<Box<dyn Workcell>> + 'a;
+
+/// [`SimCell`]s of `rig`.
+pub fn sim_cells(rig: &RobotRig) -> impl FnMut(usize, &EnvSpec) -> Result<Box<dyn Workcell>> + '_ {
+    move |_, spec| Ok(Box::new(SimCell::new(rig.clone(), *spec)))
+}
+
+/// Runs one episode per environment of `specs` with `policy` on the simulated arm, in the workcells `cells`
+/// makes; `on_episode` is told each finished one. An e-stop ends the run with
+/// [`trihands_robot::RobotError::EmergencyStop`]; a clean stop ends it after the stopped episode.
 pub fn run_sim_episodes(
     policy: Box<dyn ChunkPolicy>,
     sim: &SimDeployment<'_>,
     specs: &[EnvSpec],
     config: &DeployConfig,
+    cells: &mut CellFactory<'_>,
     on_episode: &mut dyn FnMut(usize, &EpisodeLog),
 ) -> Result<Vec<EpisodeLog>> {
     let rig = sim.rig;
@@ -139,7 +150,7 @@ pub fn run_sim_episodes(
         let exec_cfg = trihands_robot::ExecutorConfig { execute_steps: execute, ..rig.executor.clone() };
         let mut executor = ChunkExecutor::new(rig.model.clone(), rig.world_from_ego, exec_cfg, rig.envelope.clone())
             .with_estop(sim.estop.clone());
-        let mut cell = SimCell::new(rig.clone(), *spec);
+        let mut cell = cells(i, spec)?;
         let mut deployment = Deployment {
             driver: &mut driver,
             executor: &mut executor,
@@ -147,7 +158,7 @@ pub fn run_sim_episodes(
             gripper_open_m: rig.open_m(),
             stop: sim.stop.clone(),
         };
-        let log = run_episode(&mut deployment, &mut inference, &mut cell, config, i);
+        let log = run_episode(&mut deployment, &mut inference, cell.as_mut(), config, i);
         let _ = driver.shutdown();
         drop(handle);
         let log = log?;
@@ -181,7 +192,8 @@ mod tests {
         let policy = ExpertPolicy::new(&rig, &specs, 30, 15).unwrap();
         let config = DeployConfig { max_steps: 240, record: true, ..DeployConfig::default() };
         let sim = SimDeployment { rig: &rig, estop: trihands_robot::EStop::new(), stop: Default::default() };
-        let logs = run_sim_episodes(Box::new(policy), &sim, &specs, &config, &mut |_, _| {}).unwrap();
+        let logs =
+            run_sim_episodes(Box::new(policy), &sim, &specs, &config, &mut sim_cells(&rig), &mut |_, _| {}).unwrap();
         for (log, spec) in logs.iter().zip(&specs) {
             assert_eq!(log.success, Some(true), "{spec:?}: {log:?}");
             assert!(log.chunks >= 2 && log.refusals == 0, "{log:?}");
