@@ -296,44 +296,52 @@ impl<B: CanBus, C: Clock> Deployment<'_, B, C> {
         Ok(ArmFeedback { joints: q.value, gripper_m, base_from_tcp })
     }
 
-    /// Holds the last command at the loop rate until the inference thread replies; returns the reply and the
-    /// lateness of the hold cycles.
+    /// One hold cycle: waits for `deadline`, records its lateness, polls, obeys the e-stop and the feedback
+    /// watchdog (as the executor's own cycles do), and re-sends the last command.
+    fn hold_cycle(&mut self, deadline: Duration, lateness: &mut Vec<f64>) -> Result<()> {
+        self.driver.clock_mut().sleep_until(deadline);
+        lateness.push(self.driver.now().saturating_sub(deadline).as_secs_f64());
+        self.driver.poll()?;
+        if self.executor.estop().is_triggered() {
+            self.driver.emergency_stop()?;
+            return Err(RobotError::EmergencyStop.into());
+        }
+        let newest = self.driver.state().joints().map(|j| j.at);
+        let age = newest.map_or(Duration::MAX, |at| self.driver.now().saturating_sub(at));
+        let limit = self.executor.config().disable_after;
+        if age > limit {
+            self.driver.disable()?;
+            return Err(RobotError::Watchdog { age_s: age.as_secs_f64(), limit_s: limit.as_secs_f64() }.into());
+        }
+        if let Some((q, g)) = self.driver.last_command() {
+            self.driver.command_joints(&q, g)?;
+        }
+        Ok(())
+    }
+
+    fn period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.executor.config().loop_rate_hz)
+    }
+
+    /// Holds the last command at the loop rate until the inference thread replies.
     fn hold_for_reply(&mut self, inference: &mut InferenceThread, lateness: &mut Vec<f64>) -> Result<InferenceReply> {
-        let period = Duration::from_secs_f64(1.0 / self.executor.config().loop_rate_hz);
         let mut deadline = self.driver.now();
         loop {
             if let Some(reply) = inference.try_reply()? {
                 return Ok(reply);
             }
-            if self.executor.estop().is_triggered() {
-                self.driver.emergency_stop()?;
-                return Err(RobotError::EmergencyStop.into());
-            }
-            deadline += period;
-            self.driver.clock_mut().sleep_until(deadline);
-            lateness.push(self.driver.now().saturating_sub(deadline).as_secs_f64());
-            self.driver.poll()?;
-            if let Some((q, g)) = self.driver.last_command() {
-                self.driver.command_joints(&q, g)?;
-            }
+            deadline += self.period();
+            self.hold_cycle(deadline, lateness)?;
         }
     }
-}
 
-impl<B: CanBus, C: Clock> Deployment<'_, B, C> {
     /// Holds the last command at the loop rate for `duration`.
     fn hold(&mut self, duration: Duration, lateness: &mut Vec<f64>) -> Result<()> {
-        let period = Duration::from_secs_f64(1.0 / self.executor.config().loop_rate_hz);
         let start = self.driver.now();
         let mut deadline = start;
         while deadline < start + duration {
-            deadline += period;
-            self.driver.clock_mut().sleep_until(deadline);
-            lateness.push(self.driver.now().saturating_sub(deadline).as_secs_f64());
-            self.driver.poll()?;
-            if let Some((q, g)) = self.driver.last_command() {
-                self.driver.command_joints(&q, g)?;
-            }
+            deadline += self.period();
+            self.hold_cycle(deadline, lateness)?;
         }
         Ok(())
     }
