@@ -1,7 +1,8 @@
 //! Benchmarks: forward pass and batched IK (1,024 frames from a ~20 mm start, noise-free targets, β fixed
 //! at the truth as in the PyTorch reference of fixtures/mano/bench_reference.py), and the sequence fit of a
-//! 1,000-frame synthetic take with 5 mm keypoint noise: `sequence_fit_1000` from scratch (per-frame fits, then
-//! the sequence refinement), `sequence_refine_1000` the refinement alone from given per-frame fits.
+//! 1,000-frame synthetic take with 5 mm keypoint noise: `sequence_fit_1000` from scratch (per-frame fits from the
+//! rigid guess in parallel, then the sequence refinement: LM with one banded sparse Cholesky per iteration), `sequence_refine_1000` the refinement alone from given per-frame fits. The target of
+//! `sequence_fit_1000` (`cargo xtask bench`) is 1,000 frames/s, the whole take in a second on 2 cores.
 
 use std::time::Duration;
 

@@ -18,15 +18,25 @@
 //! term; their reports say [`FitStatus::TooFewKeypoints`].
 //!
 //! **Solver**: Levenberg–Marquardt on all unknowns at once. The keypoint Jacobians are the per-frame IK's
-//! analytic ones ([`crate::ik`]); the smoothness Jacobian is constant. The normal equations
+//! analytic ones over the 21 keypoints only ([`crate::ik`]; joints linear in β, the five tips through their own
+//! blend-shape rows, never the full mesh); the prior and smoothness parts of `JᵀJ` are constant and assembled
+//! once. Each linearisation forms every frame's `JᵀJ` and `Jᵀr` in parallel (rayon, faer's dense product) and
+//! adds them into the value array of a fixed sparsity pattern. The normal equations
 //! `(JᵀJ + λ (diag(JᵀJ) + ε)) δ = −Jᵀr` are block-banded in time (lags ≤ 2) and coupled through β; they are
-//! solved by faer's supernodal sparse Cholesky (`faer::sparse::linalg::solvers::Llt`), its symbolic analysis
-//! (fill-reducing ordering, elimination tree) done once per sequence and reused by every iteration.
+//! solved by faer's supernodal sparse Cholesky in the pattern's own (banded, β last) order, the symbolic
+//! analysis, factor storage and workspace set up once per sequence and reused by every iteration. λ follows
+//! Nielsen's gain-ratio rule (`λ ← λ · max(1/3, 1 − (2ρ − 1)³)` on an accepted step, `λ ← νλ`, `ν ← 2ν` on a
+//! rejected one), so near the minimum the steps are Gauss–Newton's and a few of them converge.
 //!
 //! **Initialisation**: the per-frame fit (given as `init`; best with β fixed at the mean shape, as
 //! [`SequenceSolver::fit_from_per_frame`] and the take fit do it); β starts at the median of the initial βs and the
 //! global orientations are unwrapped (each frame's axis-angle taken as the equivalent one nearest the previous
 //! frame's), so no 2π jump enters a second difference.
+//!
+//! **Cost**: an iteration is one parallel linearisation (per frame a 21-keypoint Jacobian and its `(m + 10)²`
+//! `JᵀJ`) and one numeric factorisation of the band, about `F · m · (3m)²` flops (≈ 0.4 Gflop for 1,000 frames
+//! of axis-angle pose), the larger part. `mano/sequence_fit_1000` in the crate's bench times the whole fit
+//! (per-frame fits, then this refinement) against its 1,000 frames/s target.
 
 // Index loops mirror the block structure of the normal equations.
 #![allow(clippy::needless_range_loop)]
@@ -34,10 +44,10 @@
 mod normal;
 pub mod synthetic;
 
-use faer::linalg::solvers::Solve;
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::SparseColMatRef;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use nalgebra::{DMatrix, DVector, Vector3};
+use faer::sparse::linalg::cholesky::{SymmetricOrdering, factorize_symbolic_cholesky};
+use nalgebra::{DVector, Vector3};
 use rayon::prelude::*;
 
 use crate::error::{ManoError, Result};
@@ -189,13 +199,6 @@ pub struct SequenceSolver<'a> {
     smooth: Vec<f64>,
 }
 
-/// One frame's linearisation: keypoint cost, `JᵀJ` and `Jᵀr` over its unknowns and β.
-struct FrameLinearisation {
-    cost: f64,
-    jtj: DMatrix<f64>,
-    jtr: DVector<f64>,
-}
-
 /// The state of the unknowns.
 #[derive(Clone)]
 struct State {
@@ -276,37 +279,68 @@ impl<'a> SequenceSolver<'a> {
         let pattern = Pattern::new(self.m, nb, &linked);
         let unknowns = pattern.dim();
         let factor_error = |reason: String| ManoError::from(SequenceError::Factorization { unknowns, reason });
-        let symbolic =
-            SymbolicLlt::try_new(pattern.symbolic(), faer::Side::Upper).map_err(|e| factor_error(format!("{e:?}")))?;
+        // The pattern is already banded in time (β last), which is the ordering a band wants; AMD finds no better.
+        let symbolic = factorize_symbolic_cholesky(
+            pattern.symbolic(),
+            faer::Side::Upper,
+            SymmetricOrdering::Identity,
+            Default::default(),
+        )
+        .map_err(|e| factor_error(format!("{e:?}")))?;
+        let par = faer::Par::Seq;
+        let mut l_values = vec![0.0; symbolic.len_val()];
+        let mut scratch = MemBuffer::try_new(
+            symbolic
+                .factorize_numeric_llt_scratch::<f64>(par, Default::default())
+                .or(symbolic.solve_in_place_scratch::<f64>(1, par)),
+        )
+        .map_err(|e| factor_error(format!("{e:?}")))?;
 
-        let (mut hessian, mut grad, mut cost) = self.linearise(&pattern, &linked, &state, targets);
+        let mut normal = Normal::new(self, &pattern, &linked);
+        let mut cost = self.linearise_into(&pattern, &linked, &state, targets, &mut normal);
         let initial_cost = cost;
         let mut lambda = self.opts.initial_lambda;
+        // Nielsen's schedule: λ follows the gain ratio ρ of each step, ν doubles on consecutive rejections.
+        let mut nu = 2.0;
         let mut status = FitStatus::MaxIterations;
         let (mut iterations, mut accepted) = (0usize, 0usize);
         let mut damped = vec![0.0; pattern.nnz()];
+        let mut step = vec![0.0; unknowns];
         while iterations < self.opts.max_iterations {
             iterations += 1;
-            damped.copy_from_slice(&hessian);
+            damped.copy_from_slice(&normal.values);
             for j in 0..unknowns {
                 let d = pattern.diagonal(j);
-                damped[d] += lambda * (hessian[d] + DAMPING_FLOOR);
+                damped[d] += lambda * (normal.values[d] + DAMPING_FLOOR);
             }
             let matrix = SparseColMatRef::new(pattern.symbolic(), &damped);
-            let llt = match Llt::try_new_with_symbolic(symbolic.clone(), matrix, faer::Side::Upper) {
-                Ok(llt) => llt,
-                Err(faer::sparse::linalg::LltError::Numeric(_)) => {
-                    lambda *= 4.0;
-                    if lambda > 1e12 {
-                        status = FitStatus::Stalled;
-                        break;
-                    }
-                    continue;
+            // The only failure is a non-positive pivot: damp harder.
+            let Ok(llt) = symbolic.factorize_numeric_llt(
+                &mut l_values,
+                matrix,
+                faer::Side::Upper,
+                Default::default(),
+                par,
+                MemStack::new(&mut scratch),
+                Default::default(),
+            ) else {
+                lambda *= nu;
+                nu *= 2.0;
+                if lambda > 1e12 {
+                    status = FitStatus::Stalled;
+                    break;
                 }
-                Err(e) => return Err(factor_error(format!("{e:?}"))),
+                continue;
             };
-            let mut step: Vec<f64> = grad.iter().map(|g| -g).collect();
-            llt.solve_in_place(faer::ColMut::from_slice_mut(&mut step));
+            for (s, g) in step.iter_mut().zip(&normal.grad) {
+                *s = -g;
+            }
+            llt.solve_in_place_with_conj(
+                faer::Conj::No,
+                faer::MatMut::from_column_major_slice_mut(&mut step, unknowns, 1),
+                par,
+                MemStack::new(&mut scratch),
+            );
             if step.iter().fold(0.0f64, |a, s| a.max(s.abs())) < self.opts.step_tolerance {
                 status = FitStatus::StepTolerance;
                 break;
@@ -319,18 +353,28 @@ impl<'a> SequenceSolver<'a> {
                 trial.betas[l] += step[n_frames * self.m + l];
             }
             let trial_cost = self.cost(&linked, &trial, targets).total();
+            // Decrease of Σr² the Gauss–Newton model predicts: δᵀ(λ D δ − g), with (H + λ D) δ = −g.
+            let predicted = (0..unknowns)
+                .map(|j| {
+                    let d = pattern.diagonal(j);
+                    step[j] * (lambda * (normal.values[d] + DAMPING_FLOOR) * step[j] - normal.grad[j])
+                })
+                .sum::<f64>();
             if trial_cost.is_finite() && trial_cost < cost {
+                let rho = (cost - trial_cost) / predicted.max(f64::MIN_POSITIVE);
                 let rel = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
                 state = trial;
                 accepted += 1;
-                lambda = (lambda / 3.0).max(MIN_LAMBDA);
-                (hessian, grad, cost) = self.linearise(&pattern, &linked, &state, targets);
+                lambda = (lambda * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(MIN_LAMBDA);
+                nu = 2.0;
                 if rel < self.opts.relative_cost_tolerance {
                     status = FitStatus::CostTolerance;
                     break;
                 }
+                cost = self.linearise_into(&pattern, &linked, &state, targets, &mut normal);
             } else {
-                lambda *= 4.0;
+                lambda *= nu;
+                nu *= 2.0;
                 if lambda > 1e12 {
                     status = FitStatus::Stalled;
                     break;
@@ -378,11 +422,14 @@ impl<'a> SequenceSolver<'a> {
     }
 
     /// Per-frame fits from the rigid initial guess (independent, in parallel, β at the mean shape whatever
-    /// `IkOptions::fit_shape` says), then the sequence fit from them. Returns both (the per-frame fits are the baseline the sequence fit is compared with).
+    /// `IkOptions::fit_shape` says), then the sequence fit from them. Returns both (the per-frame
+    /// fits are the baseline the sequence fit is compared with).
     pub fn fit_from_per_frame(&self, frames: &[u64], targets: &[IkTarget]) -> Result<(Vec<FrameFit>, SequenceFit)> {
         // β stays at the mean shape here: free per-frame shapes overfit the noise (61 unknowns for 63 residuals)
         // and trade off against pose and translation, which would start the sequence far from its minimum.
         let per_frame_solver = IkSolver::new(self.eval_model(), IkOptions { fit_shape: false, ..self.ik.clone() })?;
+        // Every frame from the rigid guess: warm starts from the previous frame carry a frame's wrong local
+        // minimum into the next ones, which the refinement does not undo (the smoothing test fails with them).
         let per_frame: Vec<FrameFit> = targets
             .par_iter()
             .map(|t| {
@@ -481,7 +528,8 @@ impl<'a> SequenceSolver<'a> {
         }
     }
 
-    /// `JᵀJ` (upper triangle, in the pattern's value order), `Jᵀr` and the cost at a state.
+    /// `JᵀJ` (upper triangle, in the pattern's value order), `Jᵀr` and the cost at a state (tests).
+    #[cfg(test)]
     fn linearise(
         &self,
         pattern: &Pattern,
@@ -489,55 +537,132 @@ impl<'a> SequenceSolver<'a> {
         state: &State,
         targets: &[IkTarget],
     ) -> (Vec<f64>, Vec<f64>, f64) {
-        let frames: Vec<FrameLinearisation> = (0..targets.len())
-            .into_par_iter()
-            .map_init(
-                || Work::new(self.eval.layout.n),
-                |work, u| {
-                    let v = self.frame_vector(state, u);
-                    let p = self.eval.unpack(&v, &ManoParams::rest());
-                    let finite = self.eval.evaluate(&v, &p, &targets[u], work, true).is_finite();
-                    let cost = if finite { work.res.norm_squared() } else { f64::INFINITY };
-                    FrameLinearisation { cost, jtj: work.jac.tr_mul(&work.jac), jtr: work.jac.tr_mul(&work.res) }
-                },
-            )
-            .collect();
-        let mut values = vec![0.0; pattern.nnz()];
-        let mut grad = vec![0.0; pattern.dim()];
+        let mut normal = Normal::new(self, pattern, linked);
+        let cost = self.linearise_into(pattern, linked, state, targets, &mut normal);
+        (normal.values, normal.grad, cost)
+    }
+
+    /// Fills `normal` with `JᵀJ`, `Jᵀr` at a state; returns the cost.
+    fn linearise_into(
+        &self,
+        pattern: &Pattern,
+        linked: &[bool],
+        state: &State,
+        targets: &[IkTarget],
+        normal: &mut Normal,
+    ) -> f64 {
+        let n = self.eval.layout.n;
+        normal.blocks.par_iter_mut().enumerate().for_each_init(
+            || Work::new(n),
+            |work, (u, block)| {
+                let v = self.frame_vector(state, u);
+                let p = self.eval.unpack(&v, &ManoParams::rest());
+                let finite = self.eval.evaluate(&v, &p, &targets[u], work, true).is_finite();
+                block.cost = if finite { work.res.norm_squared() } else { f64::INFINITY };
+                let jac = faer::MatRef::from_column_major_slice(work.jac.as_slice(), work.jac.nrows(), n);
+                faer::linalg::matmul::matmul(
+                    faer::MatMut::from_column_major_slice_mut(&mut block.jtj, n, n),
+                    faer::Accum::Replace,
+                    jac.transpose(),
+                    jac,
+                    1.0,
+                    faer::Par::Seq,
+                );
+                for (c, g) in block.jtr.iter_mut().enumerate() {
+                    *g = work.jac.column(c).dot(&work.res);
+                }
+            },
+        );
+        let Normal { constant, values, grad, blocks } = normal;
+        values.copy_from_slice(constant);
+        grad.fill(0.0);
         let mut data = 0.0;
-        for (u, lin) in frames.iter().enumerate() {
-            pattern.add_frame(&mut values, &mut grad, u, &lin.jtj, &lin.jtr);
-            data += lin.cost;
+        for (u, block) in blocks.iter().enumerate() {
+            pattern.add_frame(values, grad, u, n, &block.jtj, &block.jtr);
+            data += block.cost;
         }
-        // Priors.
+        // Priors and smoothness: their JᵀJ is in `constant`, their gradient is linear in the state.
         let (m, hand, n_frames) = (self.m, self.eval.layout.hand, targets.len());
         for u in 0..n_frames {
             for c in 3..3 + hand {
-                pattern.add_diagonal(&mut values, u, c, self.opts.pose_prior_weight);
                 grad[u * m + c] += self.opts.pose_prior_weight * state.x[u * m + c];
             }
         }
         if self.opts.fit_shape {
             for l in 0..NUM_BETAS {
-                pattern.add_shared_diagonal(&mut values, l, self.opts.shape_prior_weight);
                 grad[n_frames * m + l] += self.opts.shape_prior_weight * state.betas[l];
             }
         }
-        // Smoothness: residual √(w_s D_c) (x_u − 2 x_{u+1} + x_{u+2}), coefficients k = (1, −2, 1).
-        let k = [1.0, -2.0, 1.0];
         let mut smoothness = 0.0;
         self.smoothness(linked, state, |u, c, s| {
             smoothness += s * s;
             let sd = self.smooth[c].sqrt();
-            for a in 0..3 {
-                grad[(u + a) * m + c] += sd * k[a] * s;
-                pattern.add_diagonal(&mut values, u + a, c, self.smooth[c] * k[a] * k[a]);
-                for b in 0..a {
-                    pattern.add_lagged(&mut values, u + a, a - b, c, self.smooth[c] * k[a] * k[b]);
-                }
+            for (a, k) in SECOND_DIFFERENCE.iter().enumerate() {
+                grad[(u + a) * m + c] += sd * k * s;
             }
         });
-        (values, grad, data + self.prior_cost(state) + smoothness)
+        data + self.prior_cost(state) + smoothness
+    }
+
+    /// The state-independent part of `JᵀJ`: the priors' and the smoothness term's.
+    fn constant_hessian(&self, pattern: &Pattern, linked: &[bool]) -> Vec<f64> {
+        let mut values = vec![0.0; pattern.nnz()];
+        let (hand, n_frames) = (self.eval.layout.hand, linked.len());
+        for u in 0..n_frames {
+            for c in 3..3 + hand {
+                pattern.add_diagonal(&mut values, u, c, self.opts.pose_prior_weight);
+            }
+        }
+        if self.opts.fit_shape {
+            for l in 0..NUM_BETAS {
+                pattern.add_shared_diagonal(&mut values, l, self.opts.shape_prior_weight);
+            }
+        }
+        let k = SECOND_DIFFERENCE;
+        for u in (0..n_frames).filter(|&u| linked[u]) {
+            for c in 0..self.m {
+                for a in 0..3 {
+                    pattern.add_diagonal(&mut values, u + a, c, self.smooth[c] * k[a] * k[a]);
+                    for b in 0..a {
+                        pattern.add_lagged(&mut values, u + a, a - b, c, self.smooth[c] * k[a] * k[b]);
+                    }
+                }
+            }
+        }
+        values
+    }
+}
+
+/// Coefficients of the second difference `x_u − 2 x_{u+1} + x_{u+2}`.
+const SECOND_DIFFERENCE: [f64; 3] = [1.0, -2.0, 1.0];
+
+/// One frame's `JᵀJ` (`n × n`, column-major, over its unknowns and β), `Jᵀr` and keypoint cost.
+struct FrameBlock {
+    cost: f64,
+    jtj: Vec<f64>,
+    jtr: Vec<f64>,
+}
+
+/// The normal equations' buffers, reused by every iteration.
+struct Normal {
+    /// The priors' and smoothness term's `JᵀJ` (state-independent).
+    constant: Vec<f64>,
+    values: Vec<f64>,
+    grad: Vec<f64>,
+    blocks: Vec<FrameBlock>,
+}
+
+impl Normal {
+    fn new(solver: &SequenceSolver<'_>, pattern: &Pattern, linked: &[bool]) -> Self {
+        let n = solver.eval.layout.n;
+        let blocks =
+            (0..linked.len()).map(|_| FrameBlock { cost: 0.0, jtj: vec![0.0; n * n], jtr: vec![0.0; n] }).collect();
+        Self {
+            constant: solver.constant_hessian(pattern, linked),
+            values: vec![0.0; pattern.nnz()],
+            grad: vec![0.0; pattern.dim()],
+            blocks,
+        }
     }
 }
 

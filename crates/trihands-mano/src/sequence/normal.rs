@@ -10,7 +10,8 @@
 //! frame rows, then the shared rows. The diagonal is therefore always a column's last entry.
 
 use faer::sparse::SymbolicSparseColMatRef;
-use nalgebra::{DMatrix, DVector};
+#[cfg(test)]
+use nalgebra::DMatrix;
 
 /// Pattern of the upper triangle (see the module docs) with direct value offsets.
 #[derive(Debug, Clone)]
@@ -90,32 +91,26 @@ impl Pattern {
         self.col_ptr[self.frames * self.m + l] + row
     }
 
-    /// Adds frame `u`'s `JᵀJ` (its `m` frame unknowns, then the `nb` shared ones; upper triangle read) and
-    /// `Jᵀr` into the values and the gradient.
-    pub(crate) fn add_frame(
-        &self,
-        values: &mut [f64],
-        grad: &mut [f64],
-        u: usize,
-        jtj: &DMatrix<f64>,
-        jtr: &DVector<f64>,
-    ) {
+    /// Adds frame `u`'s `JᵀJ` (`n × n` column-major, `n ≥ m + nb`: its `m` frame unknowns, then the `nb` shared
+    /// ones; upper triangle read) and `Jᵀr` into the values and the gradient.
+    pub(crate) fn add_frame(&self, values: &mut [f64], grad: &mut [f64], u: usize, n: usize, jtj: &[f64], jtr: &[f64]) {
         let m = self.m;
         for c in 0..m {
             let start = self.own(u, 0, c);
-            for a in 0..=c {
-                values[start + a] += jtj[(a, c)];
+            for (v, h) in values[start..=start + c].iter_mut().zip(&jtj[c * n..=c * n + c]) {
+                *v += h;
             }
             grad[u * m + c] += jtr[c];
         }
         for l in 0..self.nb {
+            let col = &jtj[(m + l) * n..(m + l + 1) * n];
             let start = self.shared(u * m, l);
-            for a in 0..m {
-                values[start + a] += jtj[(a, m + l)];
+            for (v, h) in values[start..start + m].iter_mut().zip(&col[..m]) {
+                *v += h;
             }
             let start = self.shared(self.frames * m, l);
-            for k in 0..=l {
-                values[start + k] += jtj[(m + k, m + l)];
+            for (v, h) in values[start..=start + l].iter_mut().zip(&col[m..=m + l]) {
+                *v += h;
             }
             grad[self.frames * m + l] += jtr[m + l];
         }

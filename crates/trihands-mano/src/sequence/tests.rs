@@ -4,6 +4,7 @@ use crate::ik::PoseSpace;
 use crate::keypoints::NUM_KEYPOINTS;
 use crate::metrics::{mean_acceleration, mean_joint_error, mpjpe, sequence_mean};
 use crate::noise::NoiseModel;
+use nalgebra::DMatrix;
 use proptest::prelude::*;
 
 const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano/synthetic_mano_right.npz");
