@@ -276,7 +276,7 @@ pub fn yuyv_to_rgb(data: &[u8], width: u32, height: u32, stride: usize) -> Resul
     if width == 0 || height == 0 {
         return Err(CameraError::InvalidFrame(format!("YUYV frame of {width}×{height} pixels")));
     }
-    if width % 2 != 0 {
+    if !width.is_multiple_of(2) {
         return Err(CameraError::InvalidFrame(format!("YUYV width {width} is odd (pixels come in pairs)")));
     }
     let row_bytes = 2 * width as usize;
