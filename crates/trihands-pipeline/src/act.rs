@@ -69,6 +69,18 @@ pub struct ChunkStep {
     pub grasp: Grasp,
 }
 
+impl ChunkStep {
+    /// The step as the arm's executor takes it.
+    pub fn to_action_step(&self) -> trihands_robot::ActionStep {
+        let grasp = match self.grasp {
+            Grasp::Open => trihands_robot::Grasp::Open,
+            Grasp::Close => trihands_robot::Grasp::Close,
+            Grasp::NoOp => trihands_robot::Grasp::NoOp,
+        };
+        trihands_robot::ActionStep { camera_from_tcp: self.camera_from_tcp, grasp }
+    }
+}
+
 /// A checkpoint ready to act: the policy and the robot set's decoding.
 pub struct Actor {
     policy: Policy,

@@ -347,14 +347,6 @@ impl<B: CanBus, C: Clock> Deployment<'_, B, C> {
     }
 }
 
-fn robot_grasp(g: trihands_dataset::Grasp) -> trihands_robot::Grasp {
-    match g {
-        trihands_dataset::Grasp::Open => trihands_robot::Grasp::Open,
-        trihands_dataset::Grasp::Close => trihands_robot::Grasp::Close,
-        trihands_dataset::Grasp::NoOp => trihands_robot::Grasp::NoOp,
-    }
-}
-
 /// Runs one episode (see the module docs): observe, ask, execute, until the step limit, success (when
 /// `config.stop_on_success`), too many refusals, or an error of the arm (watchdog, e-stop: returned as
 /// errors after the arm was stopped).
@@ -370,7 +362,7 @@ pub fn run_episode<B: CanBus, C: Clock>(
     let camera_from_base = arm.base_from_camera.inverse();
     let mut log = EpisodeLog::default();
     let mut hold_lateness = Vec::new();
-    let cycles_before = arm.executor.timing().cycles;
+    let cycles_before = arm.executor.lateness_s().len();
 
     // The cameras' images and the measured state, as the policy sees them.
     let observe =
@@ -404,10 +396,7 @@ pub fn run_episode<B: CanBus, C: Clock>(
         let steps = reply.steps?;
         // The chunk's first steps belong to the time that passed since its observation.
         let skip = (log.steps - capture_step).min(steps.len().saturating_sub(1));
-        let mut chunk: Vec<ActionStep> = steps[skip..]
-            .iter()
-            .map(|s| ActionStep { camera_from_tcp: s.camera_from_tcp, grasp: robot_grasp(s.grasp) })
-            .collect();
+        let mut chunk: Vec<ActionStep> = steps[skip..].iter().map(ChunkStep::to_action_step).collect();
         clamp_to_workspace(&mut chunk, &arm.base_from_camera, arm.executor.envelope());
         let start = match arm.driver.last_command() {
             Some((q, _)) => camera_from_base * arm.executor.model().base_from_tcp(&q),
@@ -481,10 +470,9 @@ pub fn run_episode<B: CanBus, C: Clock>(
         let _ = arm.hold_for_reply(inference, &mut hold_lateness)?;
     }
     log.success = cell.success();
-    let timing = arm.executor.timing();
     let mut lateness: Vec<f64> = arm.executor.lateness_s()[cycles_before..].to_vec();
     lateness.extend(hold_lateness);
-    log.timing = LoopTiming::from_lateness(timing.period_s, lateness);
+    log.timing = LoopTiming::from_lateness(arm.period().as_secs_f64(), lateness);
     Ok(log)
 }
 

@@ -112,7 +112,7 @@ pub struct FitStageReport {
 /// Fits the take at `input` (a triangulation parquet) and writes the fit parquet `out` atomically; an existing
 /// `out` is replaced only when it is a MANO fit trihands wrote.
 pub fn fit_stage(input: &Path, models: &FitModels, config: &FitStageConfig, out: &Path) -> Result<FitStageReport> {
-    let fit = fit_take_file(input, models, config)?;
+    // The output is checked before the fit, which is the expensive part.
     if !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet")) {
         return Err(PipelineError::InvalidConfig(format!(
             "the fit of a take is parquet: name the output <file>.parquet (got {})",
@@ -122,6 +122,7 @@ pub fn fit_stage(input: &Path, models: &FitModels, config: &FitStageConfig, out:
     if out == input {
         return Err(PipelineError::InvalidConfig(format!("the output {} is the input take", out.display())));
     }
+    let fit = fit_take_file(input, models, config)?;
     write_fit_parquet(out, &fit)?;
     Ok(report(&fit))
 }

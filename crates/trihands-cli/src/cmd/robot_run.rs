@@ -281,8 +281,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     };
     let specs: Vec<EnvSpec> =
         (0..args.episodes as u64).map(|i| EnvSpec { task, split, seed: args.seed.wrapping_add(i) }).collect();
-    let policy: Box<dyn ChunkPolicy> = match &args.checkpoint {
-        Some(dir) => Box::new(Actor::load(dir, act).with_context(|| format!("loading {}", dir.display()))?),
+    let actor =
+        args.checkpoint.as_ref().map(|dir| Actor::load(dir, act).with_context(|| format!("loading {}", dir.display())));
+    let actor = actor.transpose()?;
+    let sizes = actor.as_ref().map(input_sizes);
+    let policy: Box<dyn ChunkPolicy> = match actor {
+        Some(actor) => Box::new(actor),
         None => Box::new(ExpertPolicy::new(&rig, &specs, 30, args.execute_steps.unwrap_or(15))?),
     };
     let (estop, stop) = (EStop::new(), Arc::new(AtomicBool::new(false)));
@@ -293,7 +297,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         None => run_sim_episodes(policy, &sim, &specs, &config, &mut sim_cells(&rig), &mut report)?,
         Some((ego, wrist)) => {
             anyhow::ensure!(args.episodes == 1, "with --can sim and --camera, run one episode");
-            let (e, w) = policy_sizes(args.checkpoint.as_deref())?;
+            let (e, w) = sizes.context("replayed cameras need --checkpoint (the oracle does not look)")?;
             let mut cell = Some(CameraCell::start(ego, wrist, e, w, CAMERA_MAX_AGE)?);
             let mut cells = |_: usize, _: &EnvSpec| -> trihands_pipeline::Result<Box<dyn Workcell>> {
                 cell.take().map(|c| Box::new(c) as Box<dyn Workcell>).ok_or_else(|| {
@@ -351,14 +355,9 @@ fn write_outputs(args: &RunArgs, logs: &[EpisodeLog], specs: &[EnvSpec]) -> anyh
 const CAMERA_MAX_AGE: Duration = Duration::from_millis(300);
 
 /// The policy's ego and wrist input sizes.
-fn policy_sizes(checkpoint: Option<&std::path::Path>) -> anyhow::Result<(u32, u32)> {
-    let dir = checkpoint.context("replayed or live cameras need --checkpoint (the oracle does not look)")?;
-    let policy = trihands_policy::Policy::load(
-        &trihands_pipeline::train::checkpoint_of(dir),
-        &trihands_policy::device::parse_device("flex")?,
-    )?;
-    let c = policy.config();
-    Ok((c.vision.image_size as u32, c.wrist_image_size as u32))
+fn input_sizes(actor: &Actor) -> (u32, u32) {
+    let c = actor.policy().config();
+    (c.vision.image_size as u32, c.wrist_image_size as u32)
 }
 
 /// `robot run --can IFACE`: the real arm from a terminal, the operator marking each episode.
@@ -375,10 +374,10 @@ fn run_arm(args: &RunArgs) -> anyhow::Result<()> {
     }
     let (ego, wrist) = cameras(args)?.context("a real arm needs --camera ego=SPEC")?;
     let base_from_camera = trihands_pipeline::pose_file::read_pose(bfc)?;
-    let (ego_size, wrist_size) = policy_sizes(Some(checkpoint))?;
-    let mut cell = CameraCell::start(ego, wrist, ego_size, wrist_size, CAMERA_MAX_AGE)?;
     let act = ActConfig { zero_noise: !args.noise, seed: args.seed, ..ActConfig::default() };
     let actor = Actor::load(checkpoint, act.clone()).with_context(|| format!("loading {}", checkpoint.display()))?;
+    let (ego_size, wrist_size) = input_sizes(&actor);
+    let mut cell = CameraCell::start(ego, wrist, ego_size, wrist_size, CAMERA_MAX_AGE)?;
     let model = trihands_robot::ArmModel::piper(zero.into())?;
     let driver_cfg = trihands_robot::DriverConfig { expected_zero: Some(zero.into()), ..Default::default() };
     let bus = trihands_robot::bus::open_socketcan(&args.can)?;

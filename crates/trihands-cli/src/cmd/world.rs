@@ -1044,17 +1044,7 @@ impl ChunkDecoder {
     pub fn decode(&self, chunk: &[f32], proprio: &[f32]) -> trihands_sim::Result<Vec<trihands_robot::ActionStep>> {
         let steps = trihands_pipeline::act::decode_chunk(&self.set, chunk, proprio)
             .map_err(|e| trihands_sim::SimError::InvalidConfig(format!("decoding a chunk: {e}")))?;
-        Ok(steps
-            .into_iter()
-            .map(|s| trihands_robot::ActionStep {
-                camera_from_tcp: s.camera_from_tcp,
-                grasp: match s.grasp {
-                    trihands_dataset::Grasp::Open => trihands_robot::Grasp::Open,
-                    trihands_dataset::Grasp::Close => trihands_robot::Grasp::Close,
-                    trihands_dataset::Grasp::NoOp => trihands_robot::Grasp::NoOp,
-                },
-            })
-            .collect())
+        Ok(steps.iter().map(trihands_pipeline::act::ChunkStep::to_action_step).collect())
     }
 }
 
