@@ -204,8 +204,14 @@ pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts:
                 IkTarget::from_points(joints, KeypointOrder::EgoExo4d)
             })
             .collect();
-        // Before a sequence fit, β stays at the mean shape per frame; the sequence fits one β for the hand.
-        let per_frame_ik = IkOptions { fit_shape: opts.ik.fit_shape && opts.sequence.is_none(), ..opts.ik.clone() };
+        // Before a sequence fit, the per-frame fits are its initialisation (β at the mean shape, a few iterations
+        // with a firmer pose prior: `SequenceSolver::initialisation_options`); the sequence fits one β for the hand.
+        let sequence_solver =
+            opts.sequence.as_ref().map(|seq| SequenceSolver::new(model, &opts.ik, seq.clone())).transpose()?;
+        let per_frame_ik = match &sequence_solver {
+            Some(seq) => seq.initialisation_options(),
+            None => opts.ik.clone(),
+        };
         let solver = IkSolver::new(model, per_frame_ik)?;
         let fits: Vec<FrameFit> = if opts.warm_start {
             let mut fits: Vec<FrameFit> = Vec::with_capacity(targets.len());
@@ -224,11 +230,11 @@ pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts:
                 .map(|t| solver.fit_frame(t, &initial_guess(model, t, opts.ik.flat_hand_mean)?))
                 .collect::<Result<_>>()?
         };
-        let fits = match &opts.sequence {
+        let fits = match &sequence_solver {
             Some(seq) if !fits.is_empty() => {
                 let frames: Vec<u64> = todo.iter().map(|&i| rows[i].frame).collect();
                 let init: Vec<ManoParams> = fits.iter().map(|f| f.params.clone()).collect();
-                SequenceSolver::new(model, &opts.ik, seq.clone())?.fit(&frames, &targets, &init)?.frames
+                seq.fit(&frames, &targets, &init)?.frames
             }
             _ => fits,
         };

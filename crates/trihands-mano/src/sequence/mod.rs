@@ -28,15 +28,27 @@
 //! Nielsen's gain-ratio rule (`λ ← λ · max(1/3, 1 − (2ρ − 1)³)` on an accepted step, `λ ← νλ`, `ν ← 2ν` on a
 //! rejected one), so near the minimum the steps are Gauss–Newton's and a few of them converge.
 //!
-//! **Initialisation**: the per-frame fit (given as `init`; best with β fixed at the mean shape, as
-//! [`SequenceSolver::fit_from_per_frame`] and the take fit do it); β starts at the median of the initial βs and the
-//! global orientations are unwrapped (each frame's axis-angle taken as the equivalent one nearest the previous
-//! frame's), so no 2π jump enters a second difference.
+//! **Stopping**: besides the iteration cap and the step tolerance, an accepted step that lowers the cost by less
+//! than `max(relative_cost_tolerance, √(2/N))` of it ends the fit, `N` the number of keypoint residuals: `√(2/N)`
+//! is the relative spread of a sum of `N` squared noise residuals, so a smaller decrease is no measurable
+//! improvement ([`SequenceOptions::noise_level_tolerance`]). On the bench's 1,000 frames with 5 mm noise the fit
+//! stops after 5 iterations at a cost 0.4% above the one 15 iterations reach, with the same acceleration and
+//! error against the truth (0.97 mm/frame², 2.63 vs 2.68 mm).
 //!
-//! **Cost**: an iteration is one parallel linearisation (per frame a 21-keypoint Jacobian and its `(m + 10)²`
-//! `JᵀJ`) and one numeric factorisation of the band, about `F · m · (3m)²` flops (≈ 0.4 Gflop for 1,000 frames
-//! of axis-angle pose), the larger part. `mano/sequence_fit_1000` in the crate's bench times the whole fit
-//! (per-frame fits, then this refinement) against its 1,000 frames/s target.
+//! **Initialisation**: the per-frame fit (given as `init`; best with β fixed at the mean shape, as
+//! [`SequenceSolver::fit_from_per_frame`] and the take fit do it with
+//! [`SequenceSolver::initialisation_options`]: 5 iterations with a pose prior of 1e-5, whose finger twist does
+//! not wander from frame to frame as the per-frame IK's does at 1e-9 — its initial smoothness cost is 20×
+//! lower); β starts at the median of the initial βs and the global orientations are unwrapped (each frame's
+//! axis-angle taken as the equivalent one nearest the previous frame's), so no 2π jump enters a second
+//! difference.
+//!
+//! **Cost**: an iteration is one parallel linearisation (per frame a 21-keypoint Jacobian and the upper
+//! triangle of its `(m + 10)²` `JᵀJ`) and one numeric factorisation of the band (≈ 7 M stored entries for
+//! 1,000 frames of axis-angle pose, ≈ 0.1 s on one core), the larger part; faer's supernodal factorisation
+//! works through the band's supernodes in order, and its parallel dense kernels were slower on these small
+//! supernodes. `mano/sequence_fit_1000` in the crate's bench times the whole fit (per-frame fits, then this
+//! refinement) against its 1,000 frames/s target.
 
 // Index loops mirror the block structure of the normal equations.
 #![allow(clippy::needless_range_loop)]
@@ -45,6 +57,7 @@ mod normal;
 pub mod synthetic;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::matmul::triangular::BlockStructure;
 use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::{SymmetricOrdering, factorize_symbolic_cholesky};
 use nalgebra::{DVector, Vector3};
@@ -85,6 +98,19 @@ pub struct SequenceOptions {
     pub relative_cost_tolerance: f64,
     /// Converged when the largest entry of an LM step is below this (radians / metres / β units).
     pub step_tolerance: f64,
+    /// Also converged when an accepted step lowers the cost by less than `√(2/N)` of it, `N` the number of
+    /// keypoint residuals (3 per valid keypoint): the relative spread of a sum of `N` squared noise residuals,
+    /// below which a decrease is no measurable improvement (0.56% for 1,000 frames of 21 keypoints). Default on;
+    /// off, only [`Self::relative_cost_tolerance`] applies.
+    pub noise_level_tolerance: bool,
+    /// LM iterations of each per-frame fit that initialises the sequence
+    /// ([`SequenceSolver::initialisation_options`]): they only have to bring each frame near the sequence's
+    /// minimum, which the sequence fit then reaches.
+    pub init_iterations: usize,
+    /// Hand-pose prior of those per-frame fits. Default 1e-5, ten times the sequence's own: the finger twist,
+    /// which no single frame's keypoints see, otherwise wanders from frame to frame (≈ 3 rad RMS at the
+    /// per-frame IK's 1e-9), and the sequence fit spends its iterations smoothing it back.
+    pub init_pose_prior_weight: f64,
 }
 
 impl Default for SequenceOptions {
@@ -98,6 +124,9 @@ impl Default for SequenceOptions {
             initial_lambda: 1e-3,
             relative_cost_tolerance: 1e-4,
             step_tolerance: 1e-9,
+            noise_level_tolerance: true,
+            init_iterations: 5,
+            init_pose_prior_weight: 1e-5,
         }
     }
 }
@@ -160,6 +189,9 @@ pub struct SequenceReport {
     pub iterations: usize,
     /// Accepted steps.
     pub accepted_steps: usize,
+    /// Numeric factorisations of the normal equations (one per iteration but for those a non-positive pivot
+    /// refused), the bulk of the cost.
+    pub factorizations: usize,
     /// Why it stopped.
     pub status: FitStatus,
     /// Stopped on a tolerance or a stall at a minimum rather than on the iteration cap.
@@ -221,10 +253,14 @@ impl<'a> SequenceSolver<'a> {
         if !(opts.initial_lambda.is_finite() && opts.initial_lambda > 0.0) || opts.max_iterations == 0 {
             return Err(bad("initial_lambda must be > 0 and max_iterations ≥ 1"));
         }
-        if ![opts.relative_cost_tolerance, opts.step_tolerance, opts.pose_prior_weight, opts.shape_prior_weight]
-            .iter()
-            .all(|t| t.is_finite() && *t >= 0.0)
-        {
+        let weights = [
+            opts.relative_cost_tolerance,
+            opts.step_tolerance,
+            opts.pose_prior_weight,
+            opts.shape_prior_weight,
+            opts.init_pose_prior_weight,
+        ];
+        if !weights.iter().all(|t| t.is_finite() && *t >= 0.0) {
             return Err(bad("tolerances and prior weights must be finite and ≥ 0"));
         }
         let eval = IkSolver::new(model, IkOptions { fit_shape: true, fit_translation: true, ..ik.clone() })?;
@@ -243,6 +279,18 @@ impl<'a> SequenceSolver<'a> {
     /// The sequence options in use.
     pub fn options(&self) -> &SequenceOptions {
         &self.opts
+    }
+
+    /// The per-frame IK options of the fits that initialise a sequence: the solver's pose space and convention,
+    /// β fixed (free per-frame shapes overfit the noise, 61 unknowns for 63 residuals, and trade off against pose
+    /// and translation), [`SequenceOptions::init_iterations`] and [`SequenceOptions::init_pose_prior_weight`].
+    pub fn initialisation_options(&self) -> IkOptions {
+        IkOptions {
+            fit_shape: false,
+            max_iterations: self.opts.init_iterations.max(1),
+            pose_prior_weight: self.opts.init_pose_prior_weight,
+            ..self.ik.clone()
+        }
     }
 
     /// Fits a sequence: `frames` are the take frame indices (strictly increasing; gaps split runs), `targets`
@@ -299,11 +347,19 @@ impl<'a> SequenceSolver<'a> {
         let mut normal = Normal::new(self, &pattern, &linked);
         let mut cost = self.linearise_into(&pattern, &linked, &state, targets, &mut normal);
         let initial_cost = cost;
+        // A decrease below the cost's own sampling spread at the noise level is no measurable improvement: Σr²
+        // over N noise residuals has a relative standard deviation of √(2/N).
+        let residuals = 3 * targets.iter().map(|t| t.weights.iter().filter(|w| **w > 0.0).count()).sum::<usize>();
+        let cost_tolerance = if self.opts.noise_level_tolerance && residuals > 0 {
+            self.opts.relative_cost_tolerance.max((2.0 / residuals as f64).sqrt())
+        } else {
+            self.opts.relative_cost_tolerance
+        };
         let mut lambda = self.opts.initial_lambda;
         // Nielsen's schedule: λ follows the gain ratio ρ of each step, ν doubles on consecutive rejections.
         let mut nu = 2.0;
         let mut status = FitStatus::MaxIterations;
-        let (mut iterations, mut accepted) = (0usize, 0usize);
+        let (mut iterations, mut accepted, mut factorizations) = (0usize, 0usize, 0usize);
         let mut damped = vec![0.0; pattern.nnz()];
         let mut step = vec![0.0; unknowns];
         while iterations < self.opts.max_iterations {
@@ -332,6 +388,7 @@ impl<'a> SequenceSolver<'a> {
                 }
                 continue;
             };
+            factorizations += 1;
             for (s, g) in step.iter_mut().zip(&normal.grad) {
                 *s = -g;
             }
@@ -367,7 +424,7 @@ impl<'a> SequenceSolver<'a> {
                 accepted += 1;
                 lambda = (lambda * (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0)).max(MIN_LAMBDA);
                 nu = 2.0;
-                if rel < self.opts.relative_cost_tolerance {
+                if rel < cost_tolerance {
                     status = FitStatus::CostTolerance;
                     break;
                 }
@@ -388,6 +445,7 @@ impl<'a> SequenceSolver<'a> {
             unknowns,
             iterations,
             accepted_steps: accepted,
+            factorizations,
             status,
             converged: status != FitStatus::MaxIterations,
             initial_cost,
@@ -421,13 +479,11 @@ impl<'a> SequenceSolver<'a> {
         Ok(SequenceFit { frames: fits, betas: state.betas, report })
     }
 
-    /// Per-frame fits from the rigid initial guess (independent, in parallel, β at the mean shape whatever
-    /// `IkOptions::fit_shape` says), then the sequence fit from them. Returns both (the per-frame
-    /// fits are the baseline the sequence fit is compared with).
+    /// Per-frame fits from the rigid initial guess (independent, in parallel, with
+    /// [`Self::initialisation_options`]), then the sequence fit from them. Returns both: the per-frame fits are
+    /// the initialisation (a few iterations with a firmer pose prior), not the per-frame IK run to convergence.
     pub fn fit_from_per_frame(&self, frames: &[u64], targets: &[IkTarget]) -> Result<(Vec<FrameFit>, SequenceFit)> {
-        // β stays at the mean shape here: free per-frame shapes overfit the noise (61 unknowns for 63 residuals)
-        // and trade off against pose and translation, which would start the sequence far from its minimum.
-        let per_frame_solver = IkSolver::new(self.eval_model(), IkOptions { fit_shape: false, ..self.ik.clone() })?;
+        let per_frame_solver = IkSolver::new(self.eval_model(), self.initialisation_options())?;
         // Every frame from the rigid guess: warm starts from the previous frame carry a frame's wrong local
         // minimum into the next ones, which the refinement does not undo (the smoothing test fails with them).
         let per_frame: Vec<FrameFit> = targets
@@ -560,11 +616,15 @@ impl<'a> SequenceSolver<'a> {
                 let finite = self.eval.evaluate(&v, &p, &targets[u], work, true).is_finite();
                 block.cost = if finite { work.res.norm_squared() } else { f64::INFINITY };
                 let jac = faer::MatRef::from_column_major_slice(work.jac.as_slice(), work.jac.nrows(), n);
-                faer::linalg::matmul::matmul(
+                // Only the upper triangle is read (`Pattern::add_frame`): half the product.
+                faer::linalg::matmul::triangular::matmul(
                     faer::MatMut::from_column_major_slice_mut(&mut block.jtj, n, n),
+                    BlockStructure::TriangularUpper,
                     faer::Accum::Replace,
                     jac.transpose(),
+                    BlockStructure::Rectangular,
                     jac,
+                    BlockStructure::Rectangular,
                     1.0,
                     faer::Par::Seq,
                 );

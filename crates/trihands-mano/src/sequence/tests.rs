@@ -182,8 +182,14 @@ fn sequence_fit_smooths_noisy_sequences() {
         let mut noisy = gt.clone();
         noise.inject(&mut noisy, 1.0, 100 + seed, false).unwrap();
         let targets: Vec<IkTarget> = noisy.iter().map(|f| IkTarget::new(std::array::from_fn(|i| f[i]))).collect();
-        let (per_frame, sequence) = solver.fit_from_per_frame(&frames, &targets).unwrap();
+        let (_, sequence) = solver.fit_from_per_frame(&frames, &targets).unwrap();
         assert_eq!(sequence.report.runs, if seed == 2 { 2 } else { 1 });
+        // The baseline: the per-frame IK on its own (its default options, β at the mean shape, run to
+        // convergence from the rigid guess), not the sequence's short initialisation fits.
+        let baseline = IkSolver::new(&model, IkOptions { fit_shape: false, ..ik.clone() }).unwrap();
+        let starts: Vec<ManoParams> =
+            targets.iter().map(|t| crate::ik::initial_guess(&model, t, true).unwrap()).collect();
+        let per_frame = baseline.fit_batch(&targets, &starts).unwrap();
         // The per-frame fit again, this time given the true shape (an oracle baseline).
         let per_frame_solver = IkSolver::new(&model, ik.clone()).unwrap();
         let oracle_init: Vec<ManoParams> = targets
