@@ -153,3 +153,40 @@ fn noisy_fits_stay_within_ten_percent_of_the_noise_floor() {
     assert!(to_target <= 1.1 * floor, "fit to noisy targets {to_target} vs floor {floor}");
     assert!(to_clean <= 1.1 * floor, "fit to clean keypoints {to_clean} vs floor {floor}");
 }
+
+/// The IK's start (issue 17, stage 2's initialisation): from an estimator-like pose (HaWoR/WiLoR: the truth with
+/// root σ 0.1 rad, hand σ 0.15 rad, translation σ 1 cm, mean β) against the rigid rest-pose guess
+/// (`initial_guess`), on the same noise-free targets, β fixed at the mean shape in both (as a take fit does).
+/// The estimator start must converge at least as often, to a lower error, in fewer iterations.
+#[test]
+fn estimator_start_against_the_rest_pose_start() {
+    let model = ManoModel::load(MODEL).unwrap();
+    let (truth, estimator) = problem(200, 11, true);
+    // β at the mean shape: the targets come from it, so both starts can reach zero error.
+    let truth: Vec<ManoParams> = truth.into_iter().map(|t| ManoParams { betas: [0.0; 10], ..t }).collect();
+    let tg = targets(&model, &truth);
+    let rest: Vec<ManoParams> = tg.iter().map(|t| initial_guess(&model, t, true).unwrap()).collect();
+    let solver = IkSolver::new(&model, IkOptions::default()).unwrap();
+    let fits_rest = solver.fit_batch(&tg, &rest).unwrap();
+    let fits_estimator = solver.fit_batch(&tg, &estimator).unwrap();
+    let (from_rest, from_estimator) = (BatchSummary::new(&fits_rest), BatchSummary::new(&fits_estimator));
+    let rest_below = BatchSummary::fraction_below(&fits_rest, 1e-4);
+    let estimator_below = BatchSummary::fraction_below(&fits_estimator, 1e-4);
+    eprintln!(
+        "IK start — rest pose: converged {:.3}, below 0.1 mm {rest_below:.3}, {:.1} iterations, mean error {:.3} mm, \
+         p99 {:.3} mm; estimator: converged {:.3}, below 0.1 mm {estimator_below:.3}, {:.1} iterations, mean error \
+         {:.3} mm, p99 {:.3} mm",
+        from_rest.converged_fraction,
+        from_rest.mean_iterations,
+        from_rest.mean_error * 1e3,
+        from_rest.p99_error * 1e3,
+        from_estimator.converged_fraction,
+        from_estimator.mean_iterations,
+        from_estimator.mean_error * 1e3,
+        from_estimator.p99_error * 1e3,
+    );
+    assert!(estimator_below >= rest_below, "below 0.1 mm: estimator {estimator_below} vs rest {rest_below}");
+    assert!(from_estimator.converged_fraction >= from_rest.converged_fraction);
+    assert!(from_estimator.mean_error <= from_rest.mean_error);
+    assert!(from_estimator.mean_iterations <= from_rest.mean_iterations);
+}
