@@ -59,7 +59,8 @@ pub fn decode(output: &Tensor, letterbox: &Letterbox, config: &DecodeConfig) -> 
             .enumerate()
             .fold((0, f32::NEG_INFINITY), |acc, (i, &s)| if s > acc.1 { (i, s) } else { acc });
         let score = objectness * best;
-        if !(score > config.score_threshold) {
+        // NaN scores fail this test too.
+        if score.partial_cmp(&config.score_threshold) != Some(std::cmp::Ordering::Greater) {
             continue;
         }
         let [cx, cy, w, h] = [row[0], row[1], row[2], row[3]].map(f64::from);

@@ -1,17 +1,15 @@
 //! The YOLO / ultralytics letterbox: resize keeping the aspect ratio to fit `S × S`, pad with grey 114,
 //! centred (`LetterBox(new_shape=S, auto=False, scaleup=True, center=True)`).
 //!
-//! The resize is `cv2.resize(INTER_LINEAR)`'s sampling (half-pixel centres, edge pixels repeated) run through
-//! the geometry crate's OpenCV-exact fixed-point remap; OpenCV's resize uses 11-bit instead of 5-bit
-//! fractions, so the two differ by at most one grey level (measured against OpenCV 4.10 by the golden test
-//! `letterbox_matches_ultralytics`). The scale and padding are ultralytics' exactly, including Python's
+//! The resize is [`resize_linear`], OpenCV's `INTER_LINEAR` fixed-point scheme (half-pixel centres, edge
+//! pixels repeated, 11-bit weights); the golden test `letterbox_matches_ultralytics` measures it against
+//! OpenCV 4.10. The scale and padding are ultralytics' exactly, including Python's
 //! round-half-to-even.
 
 use image::{Rgb, RgbImage};
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 use trihands_geometry::ImageSize;
-use trihands_geometry::undistort::{Interpolation, RemapTable};
 
 use crate::error::{HandsError, Result};
 
@@ -83,26 +81,63 @@ impl Letterbox {
     }
 }
 
-/// `cv2.resize(image, size, interpolation=INTER_LINEAR)` sampling: destination pixel `j` reads source
-/// `(j + 0.5)·W/W' − 0.5`, clamped to `[0, W − 1]` (OpenCV repeats the edge pixels).
+/// One axis of `cv2.resize(INTER_LINEAR)`: per destination index, the left source tap and the 11-bit
+/// weights `[2048·(1−a), 2048·a]` of `fx = (j + 0.5)·W/W' − 0.5` (computed in `f32` as OpenCV does; taps
+/// outside the image are clamped to the edge pixel with weight 2048).
+fn resize_axis(dst: u32, src: u32) -> Vec<(usize, [i32; 2])> {
+    let scale = f64::from(src) / f64::from(dst);
+    (0..dst)
+        .map(|j| {
+            let fx = ((f64::from(j) + 0.5) * scale - 0.5) as f32;
+            let sx = fx.floor();
+            let (sx, a) = if sx < 0.0 {
+                (0, 0.0)
+            } else if sx as u32 >= src - 1 {
+                (src as usize - 1, 0.0)
+            } else {
+                (sx as usize, fx - sx)
+            };
+            let w1 = (a * 2048.0).round() as i32;
+            (sx, [((1.0 - a) * 2048.0).round() as i32, w1])
+        })
+        .collect()
+}
+
+/// `cv2.resize(image, size, interpolation=INTER_LINEAR)` for RGB8: OpenCV's separable fixed-point scheme
+/// (11-bit weights per axis, the vertical pass as its SIMD kernel rounds:
+/// `((r₀ >> 4)·b₀ >> 16) + ((r₁ >> 4)·b₁ >> 16) + 2 >> 2`). The geometry crate's remap, with 5-bit
+/// fractions, differs from it by up to 4 grey levels on sharp edges when upscaling, hence this function.
 pub fn resize_linear(image: &RgbImage, size: ImageSize) -> Result<RgbImage> {
     let (sw, sh) = (image.width(), image.height());
     if sw == 0 || sh == 0 || size.width == 0 || size.height == 0 {
         return Err(HandsError::InvalidImage(format!("resize of {sw}×{sh} into {}×{}", size.width, size.height)));
     }
-    let axis = |dst: u32, src: u32| -> Vec<f32> {
-        let scale = f64::from(src) / f64::from(dst);
-        (0..dst).map(|j| ((f64::from(j) + 0.5) * scale - 0.5).clamp(0.0, f64::from(src - 1)) as f32).collect()
+    let (xs, ys) = (resize_axis(size.width, sw), resize_axis(size.height, sh));
+    let src = image.as_raw();
+    let stride = sw as usize * 3;
+    // Horizontal pass of one source row: Σ weight·pixel, in units of 2048.
+    let horizontal = |row: usize| -> Vec<i32> {
+        let line = &src[row * stride..(row + 1) * stride];
+        let mut out = Vec::with_capacity(xs.len() * 3);
+        for &(sx, [a0, a1]) in &xs {
+            let right = (sx + 1).min(sw as usize - 1);
+            for c in 0..3 {
+                out.push(i32::from(line[sx * 3 + c]) * a0 + i32::from(line[right * 3 + c]) * a1);
+            }
+        }
+        out
     };
-    let (xs, ys) = (axis(size.width, sw), axis(size.height, sh));
-    let mut map_x = Vec::with_capacity(xs.len() * ys.len());
-    let mut map_y = Vec::with_capacity(xs.len() * ys.len());
-    for &y in &ys {
-        map_x.extend_from_slice(&xs);
-        map_y.extend(std::iter::repeat_n(y, xs.len()));
+    let rows: Vec<Vec<i32>> = (0..sh as usize).map(horizontal).collect();
+    let mut out = Vec::with_capacity(xs.len() * ys.len() * 3);
+    for &(sy, [b0, b1]) in &ys {
+        let (r0, r1) = (&rows[sy], &rows[(sy + 1).min(sh as usize - 1)]);
+        for (&v0, &v1) in r0.iter().zip(r1) {
+            let v = (((v0 >> 4) * b0) >> 16) + (((v1 >> 4) * b1) >> 16);
+            out.push(((v + 2) >> 2).clamp(0, 255) as u8);
+        }
     }
-    let table = RemapTable::from_maps(size, map_x, map_y)?;
-    Ok(table.apply(image, Interpolation::OpenCvLinear)?)
+    RgbImage::from_raw(size.width, size.height, out)
+        .ok_or_else(|| HandsError::InvalidImage("resize buffer of the wrong length".to_owned()))
 }
 
 #[cfg(test)]
