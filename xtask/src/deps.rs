@@ -1,4 +1,4 @@
-//! The layer check: geometry → triangulation → mano → dataset → policy → robot → sim → pipeline, with the CLI and xtask on
+//! The layer check: geometry → hands → triangulation → mano → dataset → policy → robot → sim → pipeline, with the CLI and xtask on
 //! top, and no burn below the policy (dataset, robot and sim never reach it, not even transitively).
 
 use std::collections::{BTreeSet, HashMap};
@@ -9,8 +9,9 @@ use anyhow::{Context, Result, bail};
 use serde_json::Value;
 
 /// Project crates in layer order; a crate may depend only on crates before it.
-pub(crate) const LAYERS: [&str; 8] = [
+pub(crate) const LAYERS: [&str; 9] = [
     "trihands-geometry",
+    "trihands-hands",
     "trihands-triangulation",
     "trihands-mano",
     "trihands-dataset",
