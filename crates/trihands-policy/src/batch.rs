@@ -125,7 +125,48 @@ pub struct TrainBatch {
     pub pad: Vec<f32>,
 }
 
+impl ImageBatch {
+    /// Samples `start..start + len` (clamped to the batch).
+    pub fn samples(&self, start: usize, len: usize) -> Self {
+        let per = self.channels * self.size * self.size;
+        let (a, b) = (start.min(self.batch), (start + len).min(self.batch));
+        Self { data: self.data[a * per..b * per].to_vec(), batch: b - a, ..self.clone() }
+    }
+}
+
+/// Elements `start..start + len` of rows of `per` values each (clamped to the data).
+fn rows(v: &[f32], per: usize, start: usize, len: usize) -> Vec<f32> {
+    let n = v.len() / per.max(1);
+    let (a, b) = (start.min(n), (start + len).min(n));
+    v[a * per..b * per].to_vec()
+}
+
+impl Observation {
+    /// Samples `start..start + len` (clamped to the batch).
+    pub fn samples(&self, start: usize, len: usize) -> Self {
+        let b = self.batch().max(1);
+        let valid_end = (start + len).min(self.wrist_valid.len());
+        Self {
+            ego: self.ego.samples(start, len),
+            wrist: self.wrist.as_ref().map(|w| w.samples(start, len)),
+            wrist_valid: self.wrist_valid.get(start.min(valid_end)..valid_end).unwrap_or_default().to_vec(),
+            proprio: rows(&self.proprio, self.proprio.len() / b, start, len),
+            embodiment: self.embodiment,
+        }
+    }
+}
+
 impl TrainBatch {
+    /// Samples `start..start + len` (clamped to the batch): one device's share of a data-parallel step.
+    pub fn samples(&self, start: usize, len: usize) -> Self {
+        let b = self.obs.batch().max(1);
+        Self {
+            obs: self.obs.samples(start, len),
+            actions: rows(&self.actions, self.actions.len() / b, start, len),
+            pad: rows(&self.pad, self.pad.len() / b, start, len),
+        }
+    }
+
     /// Normalised action tensor `[B, H, D]` and pad tensor `[B, H]`.
     pub fn action_tensors(
         &self,

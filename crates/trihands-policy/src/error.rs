@@ -87,6 +87,14 @@ pub enum PolicyError {
     /// A numerical problem (non-finite loss, empty batch …).
     #[error("numerical error: {0}")]
     Numerical(String),
+    /// A data-parallel worker thread ([`crate::Trainer::set_data_parallel`]) panicked (the backend's message).
+    #[error("data-parallel worker {device} panicked: {message}")]
+    Worker {
+        /// The worker's index in the device list.
+        device: usize,
+        /// The panic message.
+        message: String,
+    },
 }
 
 /// Result alias of this crate.

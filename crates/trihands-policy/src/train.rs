@@ -26,7 +26,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use burn::module::{Module, ModuleVisitor, Param};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -39,6 +39,7 @@ use crate::egobridge;
 use crate::error::{PolicyError, Result};
 use crate::flow;
 use crate::model::{FlowQuery, PolicyModel};
+use crate::siglip::SiglipVision;
 use crate::training_data::{DATA_FILE, TrainingData};
 
 /// Optimisation settings.
@@ -209,6 +210,8 @@ pub struct Trainer {
     /// The training sets the run draws from (saved with the checkpoint when known).
     pub data: Option<TrainingData>,
     device: Device,
+    /// The devices of data-parallel training ([`Trainer::set_data_parallel`], autodiff); empty: one device.
+    parallel: Vec<Device>,
 }
 
 /// RNG of step `s`.
@@ -266,20 +269,34 @@ struct FlowInputs {
     t: Vec<f32>,
 }
 
-/// Draws `batch`'s flow times, then its noise, from `rng`.
+/// Draws `batch`'s flow times, then its noise, from `rng` (the order of every training path).
+fn draw_flow(c: &PolicyConfig, batch: &TrainBatch, rng: &mut ChaCha8Rng) -> Result<(Vec<f32>, Vec<f32>)> {
+    let b = batch.obs.batch();
+    let t = flow::sample_times(rng, b, &c.flow)?;
+    let noise = flow::gaussian(rng, b * c.horizon * c.dims(batch.obs.embodiment).action_dim);
+    Ok((t, noise))
+}
+
+/// `batch`'s flow inputs from its drawn times `t` and noise.
 fn flow_inputs(
     model: &PolicyModel,
     batch: &TrainBatch,
     stats: &PolicyStats,
-    rng: &mut ChaCha8Rng,
+    (t, noise): (Vec<f32>, &[f32]),
     device: &Device,
 ) -> Result<FlowInputs> {
     let c = &model.config;
     let obs = batch.obs.to_tensors(c, stats, device)?;
     let (actions, pad) = batch.action_tensors(c, stats, device)?;
     let [b, h, d] = actions.dims();
-    let t = flow::sample_times(rng, b, &c.flow)?;
-    let noise = Tensor::<1>::from_floats(flow::gaussian(rng, b * h * d).as_slice(), device).reshape([b, h, d]);
+    if t.len() != b || noise.len() != b * h * d {
+        return Err(PolicyError::Shape(format!(
+            "{} flow times and {} noise values for [{b}, {h}, {d}]",
+            t.len(),
+            noise.len()
+        )));
+    }
+    let noise = Tensor::<1>::from_floats(noise, device).reshape([b, h, d]);
     let x_t = flow::interpolate(noise.clone(), actions.clone(), &t);
     let target = flow::velocity_target(noise, actions);
     Ok(FlowInputs { obs, x_t, target, pad, t })
@@ -307,7 +324,18 @@ pub fn flow_losses(
     rng: &mut ChaCha8Rng,
     device: &Device,
 ) -> Result<Vec<(Tensor<1>, Tensor<2>)>> {
-    let inputs = batches.iter().map(|b| flow_inputs(model, b, stats, rng, device)).collect::<Result<Vec<_>>>()?;
+    let inputs = batches
+        .iter()
+        .map(|b| {
+            let (t, noise) = draw_flow(&model.config, b, rng)?;
+            flow_inputs(model, b, stats, (t, &noise), device)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    losses_of(model, inputs)
+}
+
+/// The flow losses and latents of prepared inputs, through the shared layers in one pass.
+fn losses_of(model: &PolicyModel, inputs: Vec<FlowInputs>) -> Result<Vec<(Tensor<1>, Tensor<2>)>> {
     let prefixes = model.encode_vision_many(&inputs.iter().map(|i| &i.obs).collect::<Vec<_>>())?;
     let queries = inputs
         .iter()
@@ -331,6 +359,27 @@ pub fn flow_losses(
         .collect())
 }
 
+/// Only burn's flex backend has a backward pass for bicubic interpolation in 0.22.1 (burn-ndarray panics,
+/// burn-cubecl — wgpu, cuda — fails the kernel with "Bicubic interpolation backward is not supported by JIT
+/// backend"), and the wrist camera's position embeddings need it when the wrist grid differs from the
+/// training grid: such a configuration is refused on other backends with [`PolicyError::Config`] before
+/// anything is allocated (inference works on every backend).
+fn refuse_untrainable(config: &PolicyConfig, device: &Device) -> Result<()> {
+    let v = &config.vision;
+    let interpolates = config.wrist_image_size / v.patch_size.max(1) != v.grid();
+    let flex = matches!(device.clone().inner().as_dispatch(), burn::backend::DispatchDevice::Flex(_));
+    if interpolates && !flex {
+        return Err(PolicyError::Config(format!(
+            "only the flex backend can train this configuration: the wrist camera's position embeddings are \
+             bicubically interpolated ({} px wrist images, {} px training images), and burn 0.22 has no backward \
+             pass for bicubic interpolation on ndarray, wgpu or cuda; train on flex, or with wrist_image_size = \
+             {} (inference works on every backend)",
+            config.wrist_image_size, v.image_size, v.image_size
+        )));
+    }
+    Ok(())
+}
+
 impl Trainer {
     /// A fresh trainer: seeds the device, allocates the model on `device.autodiff()`.
     /// With `train.init_vision`, the vision tower starts from that SigLIP file (before the moving average
@@ -348,6 +397,7 @@ impl Trainer {
         import: bool,
     ) -> Result<Self> {
         train.validate()?;
+        refuse_untrainable(&config, device)?;
         let device = device.clone().autodiff();
         let mut model = PolicyModel::new_seeded(&config, train.seed, &device)?;
         if let (true, Some(path)) = (import, train.init_vision.as_deref()) {
@@ -365,6 +415,7 @@ impl Trainer {
             ema,
             data: None,
             device,
+            parallel: Vec::new(),
         })
     }
 
@@ -377,6 +428,137 @@ impl Trainer {
     /// The training device (autodiff).
     pub fn device(&self) -> &Device {
         &self.device
+    }
+
+    /// Trains data-parallel on `devices` from the next step on: each step's robot and human minibatches are
+    /// split into `devices.len()` equal, consecutive shares, share `i` runs forward and backward on
+    /// `devices[i]` (each on its own thread, the model forked there), and the gradients are averaged on the
+    /// trainer's own device, where clipping and Adam then run once. The reduction is burn's own multi-device
+    /// one (burn-train's `MultiDeviceOptim::OptimMainDevice`): [`GradientsParams::to_device`], summed by
+    /// [`burn::optim::GradientsAccumulator`], then divided by the number of devices. burn 0.22.1's collective
+    /// all-reduce (`burn::tensor::distributed`, its DDP strategy) runs only on CUDA and the remote backend,
+    /// see the README.
+    ///
+    /// The step computes the same function as on one device with the whole minibatch: the times and noise
+    /// are drawn for the whole minibatch in the single-device order and split with it, and each share's loss
+    /// is weighted by its share of the minibatch's valid (unpadded) steps, so that the mean of the shares'
+    /// losses and gradients is the whole minibatch's. Errors ([`PolicyError::Config`]): no device, a batch
+    /// size that the devices do not divide, or the EgoBridge variant (its OT loss couples the samples of a
+    /// minibatch). An empty `devices` is refused; a resumed trainer trains on one device until this is called.
+    pub fn set_data_parallel(&mut self, devices: &[Device]) -> Result<()> {
+        let n = devices.len();
+        if n == 0 {
+            return Err(PolicyError::Config("data-parallel training needs at least one device".into()));
+        }
+        if !self.train.batch_size.is_multiple_of(n) {
+            return Err(PolicyError::Config(format!(
+                "batch_size {} is not a multiple of the {n} data-parallel devices (equal shares)",
+                self.train.batch_size
+            )));
+        }
+        if matches!(self.config.variant, Variant::EgoBridge(_)) {
+            return Err(PolicyError::Config(
+                "EgoBridge's OT loss couples the samples of a minibatch: it cannot be split across devices".into(),
+            ));
+        }
+        self.parallel = devices.iter().map(|d| d.clone().autodiff()).collect();
+        Ok(())
+    }
+
+    /// The data-parallel devices ([`Trainer::set_data_parallel`]; empty: one device).
+    pub fn data_parallel_devices(&self) -> &[Device] {
+        &self.parallel
+    }
+
+    /// One data-parallel forward and backward ([`Trainer::set_data_parallel`]): each batch's weighted mean
+    /// loss over the shares (the whole batch's loss), and the averaged gradients of the vision tower and of
+    /// the rest, on the trainer's device.
+    fn parallel_gradients(
+        &self,
+        batches: &[&TrainBatch],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Vec<f64>, GradientsParams, GradientsParams)> {
+        let n = self.parallel.len();
+        // The whole minibatch's draws, in the single-device order, then split with it.
+        let draws = batches.iter().map(|b| draw_flow(&self.config, b, rng)).collect::<Result<Vec<_>>>()?;
+        let valid: Vec<f64> = batches.iter().map(|b| b.pad.iter().map(|&p| f64::from(p)).sum::<f64>()).collect();
+        let mut shares = Vec::with_capacity(batches.len());
+        for b in batches {
+            let size = b.obs.batch();
+            if !size.is_multiple_of(n) {
+                return Err(PolicyError::Shape(format!(
+                    "a minibatch of {size} samples does not split over {n} devices"
+                )));
+            }
+            shares.push(size / n);
+        }
+        let weights: Vec<f64> =
+            std::iter::once(1.0).chain(std::iter::repeat(self.train.human_weight)).take(batches.len()).collect();
+        let run = |i: usize, device: &Device| -> Result<(Vec<f64>, GradientsParams, GradientsParams)> {
+            let model = self.model.clone().fork(device);
+            let mut inputs = Vec::with_capacity(batches.len());
+            let mut factors = Vec::with_capacity(batches.len());
+            for (k, b) in batches.iter().enumerate() {
+                let s = shares[k];
+                let share = b.samples(i * s, s);
+                let (t, noise) = &draws[k];
+                let per = noise.len() / b.obs.batch().max(1);
+                let noise = &noise[i * s * per..(i + 1) * s * per];
+                inputs.push(flow_inputs(&model, &share, &self.stats, (t[i * s..(i + 1) * s].to_vec(), noise), device)?);
+                // masked_mse divides by the share's valid steps (at least 1): rescale to the whole batch's.
+                let share_valid = share.pad.iter().map(|&p| f64::from(p)).sum::<f64>().max(1.0);
+                factors.push(n as f64 * share_valid / valid[k].max(1.0));
+            }
+            let mut losses = Vec::with_capacity(batches.len());
+            let mut total: Option<Tensor<1>> = None;
+            for (k, (loss, _)) in losses_of(&model, inputs)?.into_iter().enumerate() {
+                let loss = loss.mul_scalar(factors[k]);
+                losses.push(scalar(&loss)?);
+                let term = loss.mul_scalar(weights[k]);
+                total = Some(match total.take() {
+                    Some(t) => t + term,
+                    None => term,
+                });
+            }
+            let total = total.ok_or_else(|| PolicyError::Shape("no batch".into()))?;
+            let mut grads = total.backward();
+            let g_vis = GradientsParams::from_module(&mut grads, &model.vision_tower)
+                .to_device(&self.device, &model.vision_tower);
+            let g_rest = GradientsParams::from_grads(grads, &model).to_device(&self.device, &model);
+            Ok((losses, g_vis, g_rest))
+        };
+        let outs: Vec<Result<_>> = std::thread::scope(|scope| {
+            let handles: Vec<_> =
+                self.parallel.iter().enumerate().map(|(i, d)| scope.spawn(move || run(i, d))).collect();
+            handles
+                .into_iter()
+                .enumerate()
+                .map(|(device, h)| {
+                    h.join().unwrap_or_else(|e| {
+                        let message = e
+                            .downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_default();
+                        Err(PolicyError::Worker { device, message })
+                    })
+                })
+                .collect()
+        });
+        let mut acc_vis = GradientsAccumulator::<SiglipVision>::new();
+        let mut acc_rest = GradientsAccumulator::<PolicyModel>::new();
+        let mut losses = vec![0.0; batches.len()];
+        for out in outs {
+            let (l, g_vis, g_rest) = out?;
+            losses.iter_mut().zip(&l).for_each(|(m, v)| *m += v / n as f64);
+            acc_vis.accumulate(&self.model.vision_tower, g_vis);
+            acc_rest.accumulate(&self.model, g_rest);
+        }
+        let (mut g_vis, mut g_rest) = (acc_vis.grads(), acc_rest.grads());
+        let mean = 1.0 / n as f64;
+        self.model.vision_tower.visit(&mut Scale { grads: &mut g_vis, factor: mean });
+        self.model.visit(&mut Scale { grads: &mut g_rest, factor: mean });
+        Ok((losses, g_vis, g_rest))
     }
 
     /// One optimisation step.
@@ -394,32 +576,42 @@ impl Trainer {
         let robot = source.sample(Embodiment::Robot, bs, &mut rng)?;
         let human = if self.train.cotrain { Some(source.sample(Embodiment::Human, bs, &mut rng)?) } else { None };
         let batches: Vec<&TrainBatch> = std::iter::once(&robot).chain(&human).collect();
-        let mut losses = flow_losses(&self.model, &batches, &self.stats, &mut rng, &self.device)?.into_iter();
-        let (loss_r, lat_r) = losses.next().ok_or_else(|| PolicyError::Shape("no robot loss".into()))?;
-        let mut total = loss_r.clone();
-        let mut log_h = None;
-        let mut log_ot = None;
-        if let (Some(hb), Some((loss_h, lat_h))) = (&human, losses.next()) {
-            log_h = Some(scalar(&loss_h)?);
-            total = total + loss_h.mul_scalar(self.train.human_weight);
-            if let Variant::EgoBridge(eb) = &self.config.variant {
-                let (w, _, _) = egobridge::dtw_weights(
-                    &hb.actions,
-                    self.config.human.action_dim,
-                    &robot.actions,
-                    self.config.robot.action_dim,
-                    self.config.horizon,
-                    eb,
-                )?;
-                let ot = egobridge::ot_loss(lat_h, lat_r, &w, eb)?;
-                log_ot = Some(scalar(&ot)?);
-                total = total + ot.mul_scalar(eb.ot_weight);
+        let (robot_v, log_h, log_ot, total_v, mut g_vis, mut g_rest) = if self.parallel.is_empty() {
+            let mut losses = flow_losses(&self.model, &batches, &self.stats, &mut rng, &self.device)?.into_iter();
+            let (loss_r, lat_r) = losses.next().ok_or_else(|| PolicyError::Shape("no robot loss".into()))?;
+            let mut total = loss_r.clone();
+            let mut log_h = None;
+            let mut log_ot = None;
+            if let (Some(hb), Some((loss_h, lat_h))) = (&human, losses.next()) {
+                log_h = Some(scalar(&loss_h)?);
+                total = total + loss_h.mul_scalar(self.train.human_weight);
+                if let Variant::EgoBridge(eb) = &self.config.variant {
+                    let (w, _, _) = egobridge::dtw_weights(
+                        &hb.actions,
+                        self.config.human.action_dim,
+                        &robot.actions,
+                        self.config.robot.action_dim,
+                        self.config.horizon,
+                        eb,
+                    )?;
+                    let ot = egobridge::ot_loss(lat_h, lat_r, &w, eb)?;
+                    log_ot = Some(scalar(&ot)?);
+                    total = total + ot.mul_scalar(eb.ot_weight);
+                }
             }
-        }
-        let total_v = scalar(&total)?;
-        let mut grads = total.backward();
-        let mut g_vis = GradientsParams::from_module(&mut grads, &self.model.vision_tower);
-        let mut g_rest = GradientsParams::from_grads(grads, &self.model);
+            let total_v = scalar(&total)?;
+            let robot_v = scalar(&loss_r)?;
+            let mut grads = total.backward();
+            let g_vis = GradientsParams::from_module(&mut grads, &self.model.vision_tower);
+            let g_rest = GradientsParams::from_grads(grads, &self.model);
+            (robot_v, log_h, log_ot, total_v, g_vis, g_rest)
+        } else {
+            let (losses, g_vis, g_rest) = self.parallel_gradients(&batches, &mut rng)?;
+            let robot_v = losses[0];
+            let log_h = losses.get(1).copied();
+            let total_v = robot_v + log_h.map_or(0.0, |h| self.train.human_weight * h);
+            (robot_v, log_h, None, total_v, g_vis, g_rest)
+        };
         let mut sq = SqNorm { grads: &g_vis, total: None };
         self.model.vision_tower.visit(&mut sq);
         let n_vis = sq.total;
@@ -446,7 +638,7 @@ impl Trainer {
         }
         let log = StepLog {
             step: s,
-            robot: scalar(&loss_r)?,
+            robot: robot_v,
             human: log_h,
             ot: log_ot,
             total: total_v,

@@ -267,3 +267,81 @@ fn masked_proprio_features_do_not_change_the_actions() {
     bad.masked_proprio = vec![c.robot.proprio_dim.max(c.human.proprio_dim)];
     assert!(bad.validate().is_err());
 }
+
+/// A [`SyntheticTask`] whose first sample of each minibatch has its last 12 steps padded out, so that the
+/// shares of a data-parallel step hold different numbers of valid steps.
+struct PaddedTask(SyntheticTask);
+
+impl trihands_policy::DataSource for PaddedTask {
+    fn sample(
+        &mut self,
+        e: Embodiment,
+        batch: usize,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> trihands_policy::Result<TrainBatch> {
+        let mut b = self.0.sample(e, batch, rng)?;
+        let h = b.pad.len() / batch;
+        b.pad[h - 12..h].iter_mut().for_each(|p| *p = 0.0);
+        Ok(b)
+    }
+}
+
+fn weights(t: &Trainer) -> Vec<f32> {
+    use trihands_policy::burn::module::{Module, ModuleVisitor, Param};
+    use trihands_policy::burn::prelude::Tensor;
+    struct All(Vec<f32>);
+    impl ModuleVisitor for All {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.extend(p.val().try_into_vec_as::<f32>().expect("f32"));
+        }
+    }
+    let mut all = All(Vec::new());
+    t.model.visit(&mut all);
+    all.0
+}
+
+/// Data-parallel training over two devices (two flex handles: the split, the per-share losses and the
+/// gradient reduction run, the devices share one CPU) ends 3 cotraining steps (Adam, clipping) with the
+/// same weights, to 1e-5, as one device on the whole minibatch, with the same logged losses and gradient
+/// norms; with unequal shares of valid steps (padding), which per-share means would get wrong (Adam's ε is
+/// raised to 1e-3, see the comment).
+#[test]
+fn data_parallel_steps_equal_one_device_on_the_whole_minibatch() {
+    let c = PolicyConfig::tiny();
+    let task = SyntheticTask::new(&c).expect("task");
+    let stats = stats_for(&c, &task);
+    // Adam's ε at 1e-3: with 1e-8 its update is about lr·sign(g), so a rounding-level difference in a
+    // gradient entry near zero (the two paths sum in different orders) could flip a 2·lr jump.
+    let cfg = TrainConfig { epsilon: 1e-3, warmup_steps: 1, ..fast_train(3, 4, 12) };
+    let mut one = Trainer::new(c.clone(), cfg.clone(), stats.clone(), &dev()).expect("trainer");
+    let mut two = Trainer::new(c.clone(), cfg.clone(), stats.clone(), &dev()).expect("trainer");
+    two.set_data_parallel(&[dev(), dev()]).expect("two devices");
+    assert_eq!(two.data_parallel_devices().len(), 2);
+    let start = weights(&one);
+    let (mut a, mut b) = (PaddedTask(SyntheticTask::new(&c).expect("task")), PaddedTask(task));
+    for _ in 0..3 {
+        let (x, y) = (one.step(&mut a).expect("step"), two.step(&mut b).expect("data-parallel step"));
+        eprintln!("one device {x:?}\ntwo devices {y:?}");
+        for (p, q) in [
+            (x.robot, y.robot),
+            (x.human.expect("h"), y.human.expect("h")),
+            (x.total, y.total),
+            (x.grad_norm, y.grad_norm),
+        ] {
+            assert!((p - q).abs() <= 1e-5 * p.abs(), "step {}: {p} vs {q}", x.step);
+        }
+    }
+    let (w1, w2) = (weights(&one), weights(&two));
+    let moved = crate::common::max_abs_diff(&w1, &start);
+    let diff = crate::common::max_abs_diff(&w1, &w2);
+    eprintln!("weights moved up to {moved:.2e}; one vs two devices differ by up to {diff:.2e}");
+    assert!(moved > 1e-3, "the steps must move the weights far beyond the tolerance ({moved})");
+    assert!(diff <= 1e-5, "one vs two devices: {diff}");
+    // Equal shares only, and no coupled loss.
+    let mut odd = Trainer::new(c.clone(), fast_train(3, 3, 1), stats.clone(), &dev()).expect("trainer");
+    assert!(odd.set_data_parallel(&[dev(), dev()]).is_err());
+    assert!(odd.set_data_parallel(&[]).is_err());
+    let eb = c.with_variant(Variant::EgoBridge(EgoBridgeConfig::default()));
+    let mut ot = Trainer::new(eb, fast_train(3, 4, 1), stats, &dev()).expect("trainer");
+    assert!(ot.set_data_parallel(&[dev(), dev()]).is_err());
+}
