@@ -4,7 +4,9 @@
 //!   the opt-in features that CI can compile but not run (SocketCAN), and the `video` feature of
 //!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested; and
 //!   the checks that trihands-geometry works for other projects (`downstream.rs`: the downstream crate, `cargo
-//!   package`, `cargo doc` with `-D warnings`).
+//!   package`, `cargo doc` with `-D warnings`); the policy's `ndarray` and `wgpu` backends (the CLI checked
+//!   with them, the policy crate linted with them, and the cross-backend numerics test `backends` run, wgpu on
+//!   Mesa's lavapipe installed by `scripts/install-vulkan-deps.sh`).
 //! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
 //!   measurements (`fixtures/<area>/bench_reference.py`, with `$TRIHANDS_PYTHON_<AREA>`, `$TRIHANDS_PYTHON` or
 //!   `python3`) where Python and their packages are available, then every issue's speed target: measured,
@@ -101,6 +103,24 @@ fn ci(root: &Path) -> Result<()> {
     if deps::package_has_feature(root, "trihands-cli", "video")? {
         run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
         run_step(root, "cargo", &["test", "-p", "trihands-cli", "--features", "video", "--test", "cli_chain"])?;
+    }
+    // The policy's other backends (`--device ndarray|wgpu`; flex is the default and ran above). CUDA is not
+    // built here: its build downloads an LLVM bundle (see the README). One feature set, `ndarray,wgpu`, serves
+    // the CLI check, the lint and the test, so burn's backend crates are checked once and built once.
+    if deps::package_has_feature(root, "trihands-cli", "ndarray")?
+        && deps::package_has_feature(root, "trihands-cli", "wgpu")?
+    {
+        run_step(root, "cargo", &["check", "-p", "trihands-cli", "--features", "ndarray,wgpu"])?;
+    }
+    // Cross-backend numerics (forward, loss, gradients, one step: flex vs ndarray vs wgpu). Without a GPU, wgpu
+    // runs on Mesa's lavapipe, which the script installs (idempotent, no apt run when present).
+    if deps::package_has_feature(root, "trihands-policy", "ndarray")?
+        && deps::package_has_feature(root, "trihands-policy", "wgpu")?
+    {
+        let backends = ["-p", "trihands-policy", "--features", "ndarray,wgpu"];
+        run_step(root, "cargo", &[&["clippy"][..], &backends, &["--all-targets", "--", "-D", "warnings"]].concat())?;
+        run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
+        run_step(root, "cargo", &[&["test"][..], &backends, &["--test", "backends", "--", "--nocapture"]].concat())?;
     }
     eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
     Ok(())
