@@ -52,9 +52,25 @@
 //! an HF SigLIP `model.safetensors` ([`import::init_vision_tower`], shapes checked tensor by tensor).
 //!
 //! ## Backends ([`device::parse_device`])
-//! `flex` (default, pure-Rust CPU), `ndarray` (feature `ndarray`, deprecated in burn), `wgpu`
-//! (feature `wgpu`), `cuda` (feature `cuda`; cannot be built without internet access because a
-//! build script downloads LLVM).
+//! `flex` (default, pure-Rust CPU; the fused kernels), `ndarray` (feature `ndarray`, deprecated in burn),
+//! `wgpu` (feature `wgpu`; Mesa's lavapipe where there is no GPU), `cuda` (feature `cuda`). The test
+//! `backends` (`cargo test -p trihands-policy --features ndarray,wgpu --test backends`) checks that the
+//! tiny model's forward pass, loss, gradients and a training step agree on flex, ndarray and wgpu to `1e-4`
+//! of each tensor's scale.
+//!
+//! Building `cuda` needs internet access once: `burn-cuda` → `cubecl-cuda` → `cubecl-llvm` depends on
+//! `tracel-llvm-bundler`, whose build script downloads a prebuilt LLVM 23.1 bundle from the
+//! `tracel-ai/tracel-llvm` GitHub releases (`v23.1.0-4`, `linux-x64.tar.xz` and `linux-x64.checksums.json`)
+//! into `~/.cache/tracel/` and unpacks it under `~/.local/share/tracel/`; offline, place both files in
+//! `~/.cache/tracel/` (named `tracel-llvm-23.1.0-4-linux-x64.tar.xz` / `….checksums.json`) and set
+//! `TRACEL_LLVM_BUNDLER_SKIP_CHECKSUM_DOWNLOAD=1`. No CUDA toolkit is needed to compile (cudarc loads the
+//! driver, NVRTC and NCCL at run time).
+//!
+//! ## Several devices ([`Trainer::set_data_parallel`])
+//! Data-parallel training on one machine: equal shares of each minibatch per device, gradients averaged
+//! with burn's multi-device reduction (`GradientsParams::to_device` + `GradientsAccumulator`), one
+//! optimiser step. burn 0.22.1's collective all-reduce (`burn::tensor::distributed`) runs only on CUDA
+//! and the remote backend, so it is not used (see the README's "Multi-device / multi-node").
 
 pub mod backbone;
 pub mod batch;
