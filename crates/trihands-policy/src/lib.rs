@@ -56,7 +56,9 @@
 //! `wgpu` (feature `wgpu`; Mesa's lavapipe where there is no GPU), `cuda` (feature `cuda`). The test
 //! `backends` (`cargo test -p trihands-policy --features ndarray,wgpu --test backends`) checks that the
 //! tiny model's forward pass, loss, gradients and a training step agree on flex, ndarray and wgpu to `1e-4`
-//! of each tensor's scale.
+//! of each tensor's scale. Training with wrist images smaller than the ego images needs the backward pass
+//! of bicubic interpolation (the wrist position embeddings), which burn 0.22 has on flex only:
+//! [`Trainer::new`] refuses that configuration on other backends (inference works everywhere).
 //!
 //! Building `cuda` needs internet access once: `burn-cuda` → `cubecl-cuda` → `cubecl-llvm` depends on
 //! `tracel-llvm-bundler`, whose build script downloads a prebuilt LLVM 23.1 bundle from the
