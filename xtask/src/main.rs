@@ -4,9 +4,11 @@
 //!   the opt-in features that CI can compile but not run (SocketCAN), and the `video` feature of
 //!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested; and
 //!   the checks that trihands-geometry works for other projects (`downstream.rs`: the downstream crate, `cargo
-//!   package`, `cargo doc` with `-D warnings`); the policy's `ndarray` and `wgpu` backends (the CLI checked
-//!   with them, the policy crate linted with them, and the cross-backend numerics test `backends` run, wgpu on
-//!   Mesa's lavapipe installed by `scripts/install-vulkan-deps.sh`).
+//!   package`, `cargo doc` with `-D warnings`); the CLI checked with the policy's `ndarray` backend.
+//! * `backends` — the `ndarray` and `wgpu` backends in full: the CLI checked with both, the policy crate linted
+//!   with both, and the cross-backend numerics test `backends` run, wgpu on Mesa's lavapipe installed by
+//!   `scripts/install-vulkan-deps.sh`. Not part of `ci`: built cold on 2 cores it takes about 50 minutes
+//!   (the wgpu/naga/cubecl stack at opt-level 3), which the CI budget does not hold; warm it is a few minutes.
 //! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
 //!   measurements (`fixtures/<area>/bench_reference.py`, with `$TRIHANDS_PYTHON_<AREA>`, `$TRIHANDS_PYTHON` or
 //!   `python3`) where Python and their packages are available, then every issue's speed target: measured,
@@ -32,13 +34,14 @@ fn main() -> Result<()> {
     let root = workspace_root();
     match args.first().map(String::as_str) {
         Some("ci") => ci(&root),
+        Some("backends") => backends(&root),
         Some("bench") => bench::run(&root, &args[1..]),
         Some("fixtures") => fixtures::run(&root, &args[1..]),
         Some("check-deps") => deps::check(&root),
         Some("downstream") => downstream::check(&root),
         _ => {
             eprintln!(
-                "usage: cargo xtask <ci | bench [--quick] [--no-run] [-p CRATE] | fixtures --check | check-deps | downstream>"
+                "usage: cargo xtask <ci | backends | bench [--quick] [--no-run] [-p CRATE] | fixtures --check | check-deps | downstream>"
             );
             bail!("unknown or missing task")
         }
@@ -104,7 +107,18 @@ fn ci(root: &Path) -> Result<()> {
         run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
         run_step(root, "cargo", &["test", "-p", "trihands-cli", "--features", "video", "--test", "cli_chain"])?;
     }
-    // The policy's other backends (`--device ndarray|wgpu`; flex is the default and ran above). CUDA is not
+    // The policy's ndarray backend (`--device ndarray`; pure Rust, about a minute); wgpu is `cargo xtask backends`.
+    if deps::package_has_feature(root, "trihands-cli", "ndarray")? {
+        run_step(root, "cargo", &["check", "-p", "trihands-cli", "--features", "ndarray"])?;
+    }
+    eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
+    Ok(())
+}
+
+/// The policy's `ndarray` and `wgpu` backends in full (see the module docs for why this is not in `ci`).
+fn backends(root: &Path) -> Result<()> {
+    let start = std::time::Instant::now();
+    // The policy's other backends (`--device ndarray|wgpu`; flex is the default, tested by `ci`). CUDA is not
     // built here: its build downloads an LLVM bundle (see the README). One feature set, `ndarray,wgpu`, serves
     // the CLI check, the lint and the test, so burn's backend crates are checked once and built once.
     if deps::package_has_feature(root, "trihands-cli", "ndarray")?
@@ -122,6 +136,6 @@ fn ci(root: &Path) -> Result<()> {
         run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
         run_step(root, "cargo", &[&["test"][..], &backends, &["--test", "backends", "--", "--nocapture"]].concat())?;
     }
-    eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
+    eprintln!("\nxtask backends: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
     Ok(())
 }
