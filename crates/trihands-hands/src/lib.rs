@@ -12,7 +12,7 @@
 //!   the input spanning `[0, S]`) are converted on decoding (`−0.5` after undoing the letterbox).
 //! * Images are RGB8 ([`image::RgbImage`]); tensors are `f32` CHW with a batch dimension.
 //! * Detector: ultralytics letterbox ([`letterbox`]), YOLO rows `[cx, cy, w, h, obj, classes…]`, classes
-//!   0 = left, 1 = right (WiLoR's detector), greedy NMS as OpenCV's ([`decode`]).
+//!   0 = left, 1 = right (WiLoR's detector), greedy NMS as OpenCV's ([`mod@decode`]).
 //! * Estimator: HaMeR's / WiLoR's crop — rescale 2.0, aspect 192:256, the square's longer side, box centre
 //!   at `S/2`, left hands mirrored — and ImageNet normalisation ([`crop`]); for fisheye cameras the same
 //!   square through a local virtual pinhole ([`fisheye`]).
