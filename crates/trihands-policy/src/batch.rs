@@ -130,7 +130,8 @@ impl ImageBatch {
     pub fn samples(&self, start: usize, len: usize) -> Self {
         let per = self.channels * self.size * self.size;
         let (a, b) = (start.min(self.batch), (start + len).min(self.batch));
-        Self { data: self.data[a * per..b * per].to_vec(), batch: b - a, ..self.clone() }
+        // Field by field: `..self.clone()` would copy the whole batch's pixels for every share.
+        Self { data: self.data[a * per..b * per].to_vec(), batch: b - a, channels: self.channels, size: self.size }
     }
 }
 
