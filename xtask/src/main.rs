@@ -1,14 +1,14 @@
 //! `cargo xtask <task>`: project automation.
 //!
-//! * `ci` — what `.ci/run` runs: format check, layer check, clippy with `-D warnings`, every test, a build of
-//!   the opt-in features that CI can compile but not run (SocketCAN), and the `video` feature of
-//!   trihands-dataset (system FFmpeg installed by `scripts/install-video-deps.sh`), linted and tested; and
-//!   the checks that trihands-geometry works for other projects (`downstream.rs`: the downstream crate, `cargo
-//!   package`, `cargo doc` with `-D warnings`); the CLI checked with the policy's `ndarray` backend.
-//! * `backends` — the `ndarray` and `wgpu` backends in full: the CLI checked with both, the policy crate linted
-//!   with both, and the cross-backend numerics test `backends` run, wgpu on Mesa's lavapipe installed by
-//!   `scripts/install-vulkan-deps.sh`. Not part of `ci`: built cold on 2 cores it takes about 50 minutes
-//!   (the wgpu/naga/cubecl stack at opt-level 3), which the CI budget does not hold; warm it is a few minutes.
+//! * `ci` — what `.ci/run` runs: format check, layer check, then the whole workspace with every opt-in feature
+//!   CI can build ([`CI_FEATURES`]: the `video` chain on the system FFmpeg, SocketCAN, V4L2, and the policy's
+//!   `ndarray` and `wgpu` backends, wgpu on Mesa's lavapipe; the libraries are installed by
+//!   `scripts/install-video-deps.sh` and `scripts/install-vulkan-deps.sh`) linted with `-D warnings` and
+//!   tested in one build, the default feature set linted again, and the checks that trihands-geometry works for
+//!   other projects (`downstream.rs`: the downstream crate, `cargo package`, `cargo doc` with `-D warnings`).
+//!   `TRIHANDS_CI_TIMINGS=1` adds cargo's `--timings` report to the build steps.
+//! * `backends` — only the cross-backend numerics test (`backends`: flex vs ndarray vs wgpu on lavapipe), with
+//!   `ci`'s feature set so the two share one build.
 //! * `bench` — runs the criterion benchmarks and prints a table of figures, then the Python reference
 //!   measurements (`fixtures/<area>/bench_reference.py`, with `$TRIHANDS_PYTHON_<AREA>`, `$TRIHANDS_PYTHON` or
 //!   `python3`) where Python and their packages are available, then every issue's speed target: measured,
@@ -74,68 +74,74 @@ pub(crate) fn run_step_with_env(dir: &Path, program: &str, args: &[&str], env: &
     Ok(())
 }
 
+/// The opt-in features `ci` builds and tests together, as `package/feature`, where the package declares them.
+///
+/// One feature set for the whole workspace: cargo unifies features per build, so every `-p X --features f` step
+/// with its own set rebuilt most of the dependency tree again (`wgpu` alone changes the features of serde,
+/// hashbrown, chrono and a dozen more crates that nearly everything depends on). Built once with all of them, the
+/// video chain, the SocketCAN/V4L2 code and the ndarray/wgpu backends cost only their own crates.
+const CI_FEATURES: &[(&str, &str)] = &[
+    ("trihands-cli", "video"),
+    ("trihands-cli", "socketcan"),
+    ("trihands-cli", "v4l2"),
+    ("trihands-cli", "ndarray"),
+    ("trihands-cli", "wgpu"),
+];
+
+fn ci_features(root: &Path) -> Result<String> {
+    let mut features = Vec::new();
+    for (package, feature) in CI_FEATURES {
+        if deps::package_has_feature(root, package, feature)? {
+            features.push(format!("{package}/{feature}"));
+        }
+    }
+    Ok(features.join(","))
+}
+
+/// `--timings` on the build steps when `TRIHANDS_CI_TIMINGS` is set (cargo writes `target/cargo-timings/`).
+fn timings() -> &'static [&'static str] {
+    if std::env::var_os("TRIHANDS_CI_TIMINGS").is_some() { &["--timings"] } else { &[] }
+}
+
 fn ci(root: &Path) -> Result<()> {
     let start = std::time::Instant::now();
     run_step(root, "cargo", &["fmt", "--all", "--", "--check"])?;
     deps::check(root)?;
-    run_step(root, "cargo", &["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
-    run_step(root, "cargo", &["test", "--workspace"])?;
+    // System libraries of the features below (idempotent: no apt run when everything is present): FFmpeg for
+    // `video`, and Mesa's lavapipe, the CPU Vulkan driver that burn's wgpu backend runs on without a GPU.
+    run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
+    run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
+    let features = ci_features(root)?;
+    let all = ["--workspace", "--all-targets", "--features", features.as_str()];
+    run_step(root, "cargo", &[&["clippy"][..], &all, timings(), &["--", "-D", "warnings"]].concat())?;
+    // Every test with every feature: the mp4 chain (fixture → triangulate → mano fit → build-human →
+    // import-robot), the video decoder against the PyAV golden, and the cross-backend numerics (flex vs
+    // ndarray vs wgpu on lavapipe: forward, loss, gradients, one step) run here.
+    let workspace = ["--workspace", "--features", features.as_str()];
+    run_step(root, "cargo", &[&["test"][..], &workspace, timings()].concat())?;
     // The mutation suite again with its output shown, so the log carries its trial count per reader
     // (same features as above: nothing is rebuilt; about 10 s).
-    run_step(root, "cargo", &["test", "--workspace", "--test", "mutation", "--", "--nocapture"])?;
+    run_step(root, "cargo", &[&["test"][..], &workspace, &["--test", "mutation", "--", "--nocapture"]].concat())?;
+    // The default build, which is what users get: linted on its own, since code behind `not(feature = …)`
+    // (e.g. the "built without video" errors) is not compiled above.
+    run_step(root, "cargo", &["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
     // trihands-geometry as other projects use it: core only, packaged, documented without warnings
     // (its doctests and the public-API listing test ran with the workspace tests above).
     downstream::check(root)?;
-    if deps::package_has_feature(root, "trihands-robot", "socketcan")? {
-        run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "socketcan"])?;
-    }
-    // The V4L2 camera source only has to build here (pure Rust, no system libraries; CI has no camera).
-    if deps::package_has_feature(root, "trihands-robot", "v4l2")? {
-        run_step(root, "cargo", &["check", "-p", "trihands-robot", "--features", "v4l2"])?;
-    }
-    // The optional video decoder builds against the system FFmpeg; the script installs it (idempotent, no apt
-    // run when everything is present), then the feature is linted and its tests run against the PyAV golden.
-    if deps::package_has_feature(root, "trihands-dataset", "video")? {
-        run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
-        let video = ["-p", "trihands-dataset", "--features", "video"];
-        run_step(root, "cargo", &[&["clippy"][..], &video, &["--all-targets", "--", "-D", "warnings"]].concat())?;
-        run_step(root, "cargo", &[&["test"][..], &video].concat())?;
-    }
-    // The real-data chain with mp4 videos (fixture → triangulate → mano fit → build-human → import-robot); the
-    // frames-folder path of the same test runs in the workspace tests above.
-    if deps::package_has_feature(root, "trihands-cli", "video")? {
-        run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
-        run_step(root, "cargo", &["test", "-p", "trihands-cli", "--features", "video", "--test", "cli_chain"])?;
-    }
-    // The policy's ndarray backend (`--device ndarray`; pure Rust, about a minute); wgpu is `cargo xtask backends`.
-    if deps::package_has_feature(root, "trihands-cli", "ndarray")? {
-        run_step(root, "cargo", &["check", "-p", "trihands-cli", "--features", "ndarray"])?;
-    }
     eprintln!("\nxtask ci: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
     Ok(())
 }
 
-/// The policy's `ndarray` and `wgpu` backends in full (see the module docs for why this is not in `ci`).
+/// The cross-backend numerics test alone, built with `ci`'s features (so a warm `ci` build serves it).
 fn backends(root: &Path) -> Result<()> {
     let start = std::time::Instant::now();
-    // The policy's other backends (`--device ndarray|wgpu`; flex is the default, tested by `ci`). CUDA is not
-    // built here: its build downloads an LLVM bundle (see the README). One feature set, `ndarray,wgpu`, serves
-    // the CLI check, the lint and the test, so burn's backend crates are checked once and built once.
-    if deps::package_has_feature(root, "trihands-cli", "ndarray")?
-        && deps::package_has_feature(root, "trihands-cli", "wgpu")?
-    {
-        run_step(root, "cargo", &["check", "-p", "trihands-cli", "--features", "ndarray,wgpu"])?;
-    }
-    // Cross-backend numerics (forward, loss, gradients, one step: flex vs ndarray vs wgpu). Without a GPU, wgpu
-    // runs on Mesa's lavapipe, which the script installs (idempotent, no apt run when present).
-    if deps::package_has_feature(root, "trihands-policy", "ndarray")?
-        && deps::package_has_feature(root, "trihands-policy", "wgpu")?
-    {
-        let backends = ["-p", "trihands-policy", "--features", "ndarray,wgpu"];
-        run_step(root, "cargo", &[&["clippy"][..], &backends, &["--all-targets", "--", "-D", "warnings"]].concat())?;
-        run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
-        run_step(root, "cargo", &[&["test"][..], &backends, &["--test", "backends", "--", "--nocapture"]].concat())?;
-    }
+    run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
+    let features = ci_features(root)?;
+    run_step(
+        root,
+        "cargo",
+        &["test", "--workspace", "--features", &features, "--test", "backends", "--", "--nocapture"],
+    )?;
     eprintln!("\nxtask backends: all steps passed in {:.1} min", start.elapsed().as_secs_f64() / 60.0);
     Ok(())
 }
