@@ -3,8 +3,8 @@
 //! * `ci` — what `.ci/run` runs: format check, layer check, then the whole workspace with every opt-in feature
 //!   CI can build ([`CI_FEATURES`]: the `video` chain on the system FFmpeg, SocketCAN, V4L2, and the policy's
 //!   `ndarray` and `wgpu` backends, wgpu on Mesa's lavapipe; the libraries are installed by
-//!   `scripts/install-video-deps.sh` and `scripts/install-vulkan-deps.sh`) linted with `-D warnings` and
-//!   tested in one build, the default feature set linted again, and the checks that trihands-geometry works for
+//!   `scripts/install-video-deps.sh` and `scripts/install-vulkan-deps.sh`) built and tested in one build, the
+//!   default build linted with `-D warnings`, and the checks that trihands-geometry works for
 //!   other projects (`downstream.rs`: the downstream crate, `cargo package`, `cargo doc` with `-D warnings`).
 //!   `TRIHANDS_CI_TIMINGS=1` adds cargo's `--timings` report to the build steps.
 //! * `backends` — only the cross-backend numerics test (`backends`: flex vs ndarray vs wgpu on lavapipe), with
@@ -111,20 +111,23 @@ fn ci(root: &Path) -> Result<()> {
     // `video`, and Mesa's lavapipe, the CPU Vulkan driver that burn's wgpu backend runs on without a GPU.
     run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
     run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
-    let features = ci_features(root)?;
-    let all = ["--workspace", "--all-targets", "--features", features.as_str()];
-    run_step(root, "cargo", &[&["clippy"][..], &all, timings(), &["--", "-D", "warnings"]].concat())?;
+    // Lint the default build, which is what users get. The opt-in features' code is compiled (not linted) by
+    // the test build below: a clippy pass with them would check the wgpu/cubecl stack a second time (about 9
+    // more minutes on 2 cores).
+    run_step(
+        root,
+        "cargo",
+        &[&["clippy", "--workspace", "--all-targets"][..], timings(), &["--", "-D", "warnings"]].concat(),
+    )?;
     // Every test with every feature: the mp4 chain (fixture → triangulate → mano fit → build-human →
     // import-robot), the video decoder against the PyAV golden, and the cross-backend numerics (flex vs
     // ndarray vs wgpu on lavapipe: forward, loss, gradients, one step) run here.
+    let features = ci_features(root)?;
     let workspace = ["--workspace", "--features", features.as_str()];
     run_step(root, "cargo", &[&["test"][..], &workspace, timings()].concat())?;
     // The mutation suite again with its output shown, so the log carries its trial count per reader
     // (same features as above: nothing is rebuilt; about 10 s).
     run_step(root, "cargo", &[&["test"][..], &workspace, &["--test", "mutation", "--", "--nocapture"]].concat())?;
-    // The default build, which is what users get: linted on its own, since code behind `not(feature = …)`
-    // (e.g. the "built without video" errors) is not compiled above.
-    run_step(root, "cargo", &["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
     // trihands-geometry as other projects use it: core only, packaged, documented without warnings
     // (its doctests and the public-API listing test ran with the workspace tests above).
     downstream::check(root)?;

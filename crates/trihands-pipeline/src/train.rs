@@ -124,6 +124,11 @@ pub struct TrainStageConfig {
     pub checkpoint_every: usize,
     /// `flex` (default), `ndarray`, `wgpu`, `cuda[:N]`.
     pub device: String,
+    /// Data-parallel training over these devices (e.g. `["cuda:0", "cuda:1"]`): every step's human and robot
+    /// minibatches are split into equal shares, one per device, and the gradients are reduced onto `device`
+    /// ([`Trainer::set_data_parallel`]); `train.batch_size` must be a multiple of their number. Empty (the
+    /// default): one device.
+    pub data_parallel: Vec<String>,
 }
 
 impl Default for TrainStageConfig {
@@ -160,6 +165,7 @@ impl Default for TrainStageConfig {
             loader: LoaderConfig::default(),
             checkpoint_every: 1000,
             device: "flex".into(),
+            data_parallel: Vec::new(),
         }
     }
 }
@@ -195,6 +201,13 @@ impl TrainStageConfig {
         }
         if self.validation.batch == 0 || self.validation.max_batches == 0 {
             return Err(PipelineError::InvalidConfig("validation.batch and validation.max_batches must be ≥ 1".into()));
+        }
+        let shares = self.data_parallel.len();
+        if shares > 0 && !self.train.batch_size.is_multiple_of(shares) {
+            return Err(PipelineError::InvalidConfig(format!(
+                "train.batch_size {} is not a multiple of the {shares} data-parallel devices",
+                self.train.batch_size
+            )));
         }
         self.train.validate()?;
         Ok(())
@@ -626,6 +639,7 @@ pub fn train(
     let Prepared { mut source, validation: val_batches, data, samples, validation_samples } =
         prepare(&config, &policy_config)?;
     let device = parse_device(&config.device)?;
+    let parallel = config.data_parallel.iter().map(|d| parse_device(d)).collect::<std::result::Result<Vec<_>, _>>()?;
     let (mut trainer, mut best) = match &previous {
         Some(run) => (Trainer::resume(&out.join(LAST_DIR), &device)?, run.best),
         None => {
@@ -641,6 +655,9 @@ pub fn train(
     };
     if trainer.config != policy_config {
         return Err(PipelineError::input(out.join(LAST_DIR), "its policy configuration differs from the run's config"));
+    }
+    if !parallel.is_empty() {
+        trainer.set_data_parallel(&parallel)?;
     }
     trainer.data = Some(data);
     std::fs::create_dir_all(out).map_err(|e| PipelineError::io(out, e))?;

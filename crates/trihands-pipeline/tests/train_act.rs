@@ -248,3 +248,39 @@ fn the_streaming_loader_trains_the_same_run_as_the_in_memory_one() {
     let err = train(&two, &tmp.path().join("two"), Existing::Refuse, &mut |_| {}).unwrap_err().to_string();
     assert!(err.contains("one training set per embodiment"), "{err}");
 }
+
+#[test]
+fn a_data_parallel_run_trains_the_one_device_run_and_refuses_unequal_shares() {
+    let tmp = tempfile::tempdir().unwrap();
+    let robot = write_set(tmp.path(), 6, 7);
+    let human = write_set(tmp.path(), 3, 8);
+    let one = config(vec![robot], vec![human], 3);
+    let mut two = one.clone();
+    two.data_parallel = vec!["flex".into(), "flex".into()];
+    let a = train(&one, &tmp.path().join("one"), Existing::Refuse, &mut |_| {}).unwrap();
+    let b = train(&two, &tmp.path().join("two"), Existing::Refuse, &mut |_| {}).unwrap();
+    assert_eq!(a.history.len(), b.history.len());
+    // The same function of the same draws; only the f32 summation order differs between the shares.
+    for (x, y) in a.history.iter().zip(&b.history) {
+        assert!(
+            (x.total - y.total).abs() <= 1e-5 * x.total.abs().max(1.0),
+            "step {}: {} vs {}",
+            x.step,
+            x.total,
+            y.total
+        );
+        assert!((x.grad_norm - y.grad_norm).abs() <= 1e-4 * x.grad_norm.max(1e-6), "step {}", x.step);
+    }
+    // The saved config keeps the devices, so a resumed run splits its batches the same way.
+    let saved = std::fs::read_to_string(tmp.path().join("two").join(RUN_FILE)).unwrap();
+    assert!(saved.contains("data_parallel"), "{saved}");
+
+    let mut three = one.clone();
+    three.data_parallel = vec!["flex".into(); 3];
+    let err = train(&three, &tmp.path().join("three"), Existing::Refuse, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("not a multiple of the 3 data-parallel devices"), "{err}");
+    let mut unknown = one;
+    unknown.data_parallel = vec!["flex".into(), "tpu".into()];
+    let err = train(&unknown, &tmp.path().join("unknown"), Existing::Refuse, &mut |_| {}).unwrap_err().to_string();
+    assert!(err.contains("tpu"), "{err}");
+}

@@ -449,6 +449,11 @@ pub struct TrainArgs {
     /// `flex` (default), `ndarray`, `wgpu`, `cuda[:N]`.
     #[arg(long)]
     device: Option<String>,
+    /// Data-parallel training over these devices, comma-separated (e.g. `cuda:0,cuda:1`): each step's
+    /// minibatches are split into equal shares and the gradients reduced onto --device (burn's multi-device
+    /// reduction); the batch size must be a multiple of their number.
+    #[arg(long, value_delimiter = ',', value_name = "DEVICES")]
+    data_parallel: Vec<String>,
     /// Stream images from disk (worker threads, bounded prefetch queue) instead of decoding every image into
     /// memory first: for sets larger than memory. One set per embodiment.
     #[arg(long)]
@@ -513,6 +518,9 @@ fn resolve_train_config(a: &TrainArgs) -> anyhow::Result<TrainStageConfig> {
     }
     if let Some(d) = &a.device {
         c.device = d.clone();
+    }
+    if !a.data_parallel.is_empty() {
+        c.data_parallel = a.data_parallel.clone();
     }
     if a.stream {
         c.loader.streaming = true;
