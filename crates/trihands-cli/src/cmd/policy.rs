@@ -67,7 +67,7 @@ pub enum PolicyCommand {
     #[command(
         after_help = "Example:\n  trihands policy train --robot sets/robot --human sets/human --out runs/cotrained --steps 10000\n  trihands policy train --robot demo-out/datasets/robot --human demo-out/datasets/human --wrist-key observation.images.wrist --gripper-key observation.gripper --out runs/demo-sets\n  trihands policy train --print-config > train.json   # edit, then: trihands policy train --config train.json --out runs/a\n\n--out must be absent, empty, or a run this command wrote (replaced only with --force, continued with --resume). A second run with the same --out while one runs is refused."
     )]
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Train on the built-in synthetic imitation task (cotraining unless --robot-only), writing checkpoints.
     ///
     /// --out must be absent, an empty folder, or a trihands checkpoint (replaced only with --force, or when
