@@ -2,7 +2,8 @@
 //!
 //! The output tensor holds one row per candidate, `[cx, cy, w, h, objectness, class scores…]` (YOLOv5 layout;
 //! [`DecodeConfig::objectness`] `false` reads the YOLOv8 rows `[cx, cy, w, h, class scores…]`, already
-//! transposed to one row per candidate), in the letterboxed input's continuous coordinates. A candidate's
+//! one row per candidate), in the letterboxed input's continuous coordinates. YOLOv8's export, `[1, 4+C, N]`
+//! with one column per candidate, is read as such when `N` differs from the row width `4+C`. A candidate's
 //! score is `objectness × best class score` and its class the best class. Rows with a non-finite value are
 //! skipped, as are boxes that lie wholly off the image after clipping.
 
@@ -35,21 +36,35 @@ impl Default for DecodeConfig {
     }
 }
 
-/// Candidates of a `[N, 4+1+C]` (or `[1, N, 4+1+C]`) output above the score threshold, boxes mapped back
+/// Candidates of a `[N, 4+1+C]` (or `[1, N, 4+1+C]`, or YOLOv8's transposed `[1, 4+1+C, N]`) output above the score threshold, boxes mapped back
 /// to source pixels through `letterbox` and clipped to the source image. No NMS.
 pub fn decode(output: &Tensor, letterbox: &Letterbox, config: &DecodeConfig) -> Result<Vec<Detection>> {
     let width = 4 + usize::from(config.objectness) + config.num_classes;
-    let rows = match output.shape() {
-        [n, k] | [1, n, k] if *k == width => *n,
+    let (rows, columns) = match output.shape() {
+        [n, k] | [1, n, k] if *k == width => (*n, false),
+        // Ultralytics' YOLOv8 ONNX export: one column per candidate.
+        [1, k, n] if *k == width => (*n, true),
         shape => {
-            return Err(HandsError::InvalidTensor(format!("detector output {shape:?}, expected [N, {width}]")));
+            return Err(HandsError::InvalidTensor(format!(
+                "detector output {shape:?}, expected [N, {width}], [1, N, {width}] or [1, {width}, N]"
+            )));
         }
     };
     if config.num_classes == 0 {
         return Err(HandsError::InvalidConfig("a detector needs at least one class".to_owned()));
     }
+    let data = output.data();
     let mut out = Vec::new();
-    for row in output.data().chunks_exact(width).take(rows) {
+    let mut column = vec![0.0f32; width];
+    for i in 0..rows {
+        let row = if columns {
+            for (c, v) in column.iter_mut().enumerate() {
+                *v = data[c * rows + i];
+            }
+            &column[..]
+        } else {
+            &data[i * width..(i + 1) * width]
+        };
         if !row.iter().all(|v| v.is_finite()) {
             continue;
         }
@@ -123,6 +138,19 @@ mod tests {
         let c = d[0].bbox.center();
         assert!((c.x - 31.5).abs() < 1e-9 && (c.y - 23.5).abs() < 1e-9);
         assert!((d[0].bbox.width() - 20.0).abs() < 1e-9 && (d[0].bbox.height() - 10.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn reads_yolov8_columns() {
+        // Two candidates as columns of a [1, 6, 2] tensor, no objectness: the same boxes as rows of [2, 6].
+        let rows = [48.0, 48.0, 30.0, 15.0, 0.2, 0.8, 10.0, 12.0, 6.0, 5.0, 0.9, 0.1];
+        let columns: Vec<f32> = (0..6).flat_map(|c| [rows[c], rows[6 + c]]).collect();
+        let cfg = DecodeConfig { objectness: false, ..DecodeConfig::default() };
+        let by_rows = decode(&Tensor::new(vec![2, 6], rows.to_vec()).unwrap(), &lb(), &cfg).unwrap();
+        let by_columns = decode(&Tensor::new(vec![1, 6, 2], columns).unwrap(), &lb(), &cfg).unwrap();
+        assert_eq!(by_rows.len(), 2);
+        assert_eq!(by_rows, by_columns);
+        assert_eq!(by_columns[1].class, 0);
     }
 
     #[test]

@@ -23,6 +23,9 @@ pub enum HandsError {
     /// From the geometry crate (remap tables, cameras).
     #[error(transparent)]
     Geometry(#[from] GeometryError),
+    /// Loading or running an ONNX model ([`crate::onnx`]).
+    #[error(transparent)]
+    Onnx(#[from] crate::onnx::OnnxError),
     /// Reported by a model runtime behind [`crate::runtime::TensorModel`].
     #[error("model runtime: {0}")]
     Runtime(String),

@@ -4,7 +4,10 @@
 //! camera, a crop per hand, and a single-view 3-D hand estimator (WiLoR / HaMeR style) giving 2-D joints and
 //! an initial MANO pose. This crate holds the model-independent part — pre- and post-processing and the
 //! fisheye-aware crops; a runtime plugs in behind [`runtime::TensorModel`] (a tensor in, tensors out) or the
-//! higher-level [`runtime::HandDetector`] / [`runtime::HandEstimator`].
+//! higher-level [`runtime::HandDetector`] / [`runtime::HandEstimator`]. [`onnx`] is that runtime for ONNX
+//! exports: ONNX Runtime through `ort`, its library installed by `scripts/install-onnxruntime.sh` and loaded at
+//! run time (chosen over tract by build cost: ~11 s of CPU cold against minutes; figures in
+//! `fixtures/hands/README.md`).
 //!
 //! Conventions:
 //! * Pixels: the geometry crate's — integer `(u, v)` is a pixel centre, an image spans
@@ -25,6 +28,7 @@ pub mod decode;
 pub mod error;
 pub mod fisheye;
 pub mod letterbox;
+pub mod onnx;
 pub mod runtime;
 pub mod tensor;
 
@@ -34,4 +38,5 @@ pub use decode::{DecodeConfig, decode, decode_and_suppress, nms};
 pub use error::{HandsError, Result};
 pub use fisheye::FisheyeCrop;
 pub use letterbox::Letterbox;
+pub use onnx::{EstimatorConfig, OnnxError, OnnxEstimator, OnnxModel, yolo_detector};
 pub use tensor::{Normalization, Tensor, image_to_chw};

@@ -1,6 +1,6 @@
 //! Where a model runtime plugs in, the per-view chain detector → crop → estimator → uncrop, and test doubles.
 //!
-//! A runtime (ONNX through ort or tract, in a later crate or feature) implements [`TensorModel`];
+//! A runtime (ONNX Runtime in [`crate::onnx`]) implements [`TensorModel`];
 //! [`YoloDetector`] wraps one into a [`HandDetector`]. An estimator runtime implements [`HandEstimator`]
 //! directly: it receives the RGB crop and returns joints in crop pixels and the MANO parameters it predicts.
 
