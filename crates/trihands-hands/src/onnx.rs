@@ -8,10 +8,12 @@
 //! pinned `onnxruntime` wheel's library). A missing library is [`OnnxError::LibraryMissing`], whose message
 //! says to run that script.
 //!
-//! Why ort rather than tract (pure Rust): measured cold dev-profile builds (`opt-level = 3` for dependencies,
-//! `nice`, `-j 2`) of a minimal program running a conv + gemm model — see `fixtures/hands/README.md` for the
-//! figures. Both agree with onnxruntime in Python on the tiny models; ort *is* onnxruntime, so users' real
-//! exports run with the operator coverage and numerics they were validated with.
+//! Why ort rather than tract (pure Rust): build cost. Cold dev-profile builds (`opt-level = 3` for
+//! dependencies, `nice`, `-j 2`) of a minimal program running a conv + gemm model took 11 s of CPU for ort
+//! (5 crates) and over 205 s for `tract-onnx` before half of its 123 crates were built (details in
+//! `fixtures/hands/README.md`). ort is therefore a plain dependency, not a cargo feature. It also *is*
+//! onnxruntime, so users' exports run with the operators and numerics they were validated with: the golden
+//! models agree with onnxruntime in Python to the last `f32` bit.
 //!
 //! Tensors are `f32` only, inputs and outputs; a model has exactly one input.
 

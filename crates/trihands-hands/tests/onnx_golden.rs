@@ -183,3 +183,30 @@ fn wrong_input_shapes_are_refused_before_running() {
     detector.input_size = 96;
     assert!(matches!(detector.detect(&png("source.png")), Err(HandsError::Onnx(OnnxError::InputShape { .. }))));
 }
+
+/// Re-runs this test binary with `ORT_DYLIB_PATH` at a file that does not exist (the library is loaded once
+/// per process, so the check needs a process of its own).
+#[test]
+fn missing_library_tells_to_run_the_install_script() {
+    const NAME: &str = "missing_library_tells_to_run_the_install_script";
+    if std::env::var_os("TRIHANDS_ONNX_CHILD").is_some() {
+        let err = OnnxModel::load(fixtures().join("tiny_detector.onnx")).unwrap_err();
+        assert!(matches!(err, HandsError::Onnx(OnnxError::LibraryMissing { .. })), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("scripts/install-onnxruntime.sh") && msg.contains("/nonexistent/libonnxruntime.so"),
+            "{msg}"
+        );
+        return;
+    }
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", NAME, "--test-threads", "1"])
+        .env("TRIHANDS_ONNX_CHILD", "1")
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    // The child ran exactly this test (a filter that matched nothing would pass too).
+    assert!(stdout.contains("1 passed"), "{stdout}");
+}
