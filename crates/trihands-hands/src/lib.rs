@@ -6,7 +6,7 @@
 //! fisheye-aware crops; a runtime plugs in behind [`runtime::TensorModel`] (a tensor in, tensors out) or the
 //! higher-level [`runtime::HandDetector`] / [`runtime::HandEstimator`]. [`onnx`] is that runtime for ONNX
 //! exports: ONNX Runtime through `ort`, its library installed by `scripts/install-onnxruntime.sh` and loaded at
-//! run time (chosen over tract by build cost: ~11 s of CPU cold against minutes; figures in
+//! run time (chosen over tract by build cost: ~11 s of CPU cold against over 6 min; figures in
 //! `fixtures/hands/README.md`).
 //!
 //! Conventions:

@@ -10,7 +10,7 @@
 //!
 //! Why ort rather than tract (pure Rust): build cost. Cold dev-profile builds (`opt-level = 3` for
 //! dependencies, `nice`, `-j 2`) of a minimal program running a conv + gemm model took 11 s of CPU for ort
-//! (5 crates) and over 205 s for `tract-onnx` before half of its 123 crates were built (details in
+//! (5 crates) and over 346 s for `tract-onnx` with 84 of its 123 crates built (its largest still to come) (details in
 //! `fixtures/hands/README.md`). ort is therefore a plain dependency, not a cargo feature. It also *is*
 //! onnxruntime, so users' exports run with the operators and numerics they were validated with: the golden
 //! models agree with onnxruntime in Python to the last `f32` bit.
