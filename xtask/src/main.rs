@@ -111,6 +111,9 @@ fn ci(root: &Path) -> Result<()> {
     // `video`, and Mesa's lavapipe, the CPU Vulkan driver that burn's wgpu backend runs on without a GPU.
     run_step(root, "bash", &["scripts/install-video-deps.sh"])?;
     run_step(root, "bash", &["scripts/install-vulkan-deps.sh"])?;
+    // The ONNX Runtime library that trihands-hands loads at run time (pinned wheel from PyPI, sha256-checked,
+    // into the ignored `.onnxruntime/`; a no-op when present).
+    run_step(root, "bash", &["scripts/install-onnxruntime.sh"])?;
     // Lint the default build, which is what users get. The opt-in features' code is compiled (not linted) by
     // the test build below: a clippy pass with them would check the wgpu/cubecl stack a second time (about 9
     // more minutes on 2 cores).
