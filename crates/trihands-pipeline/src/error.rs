@@ -60,6 +60,27 @@ pub enum PipelineError {
     /// The arm (kinematics).
     #[error(transparent)]
     Robot(#[from] trihands_robot::RobotError),
+    /// Hand detection and estimation (pre/post-processing or a model runtime).
+    #[error(transparent)]
+    Hands(#[from] trihands_hands::HandsError),
+    /// Detection failed on one image.
+    #[error("camera {camera}, frame {frame}: {message}")]
+    Detect {
+        /// The camera's name.
+        camera: String,
+        /// The take frame.
+        frame: u64,
+        /// What went wrong (a model runtime's error, a camera that does not fit the frame size).
+        message: String,
+    },
+    /// An output path the stage refuses to replace (a file trihands did not write, or one changed since).
+    #[error("refusing to replace {path}: {reason}")]
+    Refused {
+        /// The output path.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
 }
 
 impl PipelineError {

@@ -7,6 +7,7 @@
 //!
 //! | stage | reads | writes |
 //! |---|---|---|
+//! | [`detect`] | a trihands take (`take.json`) + per-camera mp4s or frame folders + ONNX models | `keypoints.jsonl` (2-D joints, scores, boxes, MANO initialisation) |
 //! | [`triangulate`] | a raw Ego-Exo4D take (`egoexo_take.json`, calibrations, detector keypoints) | triangulation parquet |
 //! | [`fit`] (mano fit) | triangulation parquet | MANO parameters, fit errors and camera-frame tool poses (parquet) |
 //! | build human ([`human`]) | tool poses + the take's ego calibration and video | LeRobot v3.0 human training set (extent-matched images, scale alignment) |
@@ -19,6 +20,7 @@
 pub mod act;
 pub mod config;
 pub mod deploy;
+pub mod detect;
 pub mod error;
 pub mod fit;
 pub mod human;

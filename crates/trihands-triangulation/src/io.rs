@@ -12,6 +12,10 @@
 //! * `keypoints.jsonl`: one line per frame, camera and hand, `{"frame": 12, "camera": "cam01", "hand": "right",
 //!   "keypoints": [[u, v, confidence] | [u, v] | null, … 21 entries in Ego-Exo4D order]}`. A hand with no line
 //!   in any camera for a frame is "not annotated" there; a camera with no line for a hand saw nothing.
+//!   Other fields of a line are ignored. `trihands detect` (`trihands_pipeline::detect`) adds three:
+//!   `"score"` (the detector's score, also each keypoint's confidence), `"box"` (`[x0, y0, x1, y1]`, image
+//!   pixels) and `"mano_init"` (`{"global_orient": [3], "hand_pose": [45], "betas": [10]}`: the estimator's
+//!   MANO parameters, axis-angle, in this camera's frame, un-mirrored for left hands).
 //!
 //! **Ego-Exo4D ego-pose hand annotations** (cameras.md §4.5): `…/hand/annotation/<take_uid>.json` (or
 //! `…/automatic/…`), with the camera poses in `…/camera_pose/<take_uid>.json` found next to the `hand`
@@ -138,8 +142,20 @@ pub fn is_trihands_take(dir: &Path) -> bool {
     dir.join("take.json").is_file()
 }
 
-/// Reads a trihands take directory (see the module docs).
-pub fn read_trihands_take(dir: &Path) -> Result<Take> {
+/// The cameras of a trihands take directory: its `take.json` alone (no keypoints needed, e.g. before a
+/// detector has run).
+#[derive(Clone, Debug)]
+pub struct TakeCameras {
+    /// The take's name.
+    pub name: String,
+    /// The ego camera's index in `cameras`.
+    pub ego: usize,
+    /// The cameras, in `take.json` order.
+    pub cameras: Vec<TakeCamera>,
+}
+
+/// Reads `take.json` of a trihands take directory (see the module docs).
+pub fn read_take_cameras(dir: &Path) -> Result<TakeCameras> {
     let take_path = dir.join("take.json");
     let tj: TakeJson = serde_json::from_str(&read_text(&take_path)?)
         .map_err(|e| TriangulationError::parse(&take_path, format!("line {}", e.line()), e))?;
@@ -155,6 +171,13 @@ pub fn read_trihands_take(dir: &Path) -> Result<Take> {
         .iter()
         .position(|c| c.name == tj.ego)
         .ok_or_else(|| TriangulationError::MissingCalibration { path: take_path.clone(), camera: tj.ego.clone() })?;
+    Ok(TakeCameras { name: tj.name, ego, cameras })
+}
+
+/// Reads a trihands take directory (see the module docs).
+pub fn read_trihands_take(dir: &Path) -> Result<Take> {
+    let TakeCameras { name, ego, cameras } = read_take_cameras(dir)?;
+    let ego_name = cameras[ego].name.clone();
     let index_of = |name: &str| cameras.iter().position(|c| c.name == name);
     let n = cameras.len();
 
@@ -168,7 +191,7 @@ pub fn read_trihands_take(dir: &Path) -> Result<Take> {
         for_each_line(&pose_path, |line_no, line| {
             let rec: PoseLine = serde_json::from_str(line)
                 .map_err(|e| TriangulationError::parse(&pose_path, format!("line {line_no}"), e))?;
-            let name = rec.camera.clone().unwrap_or_else(|| tj.ego.clone());
+            let name = rec.camera.clone().unwrap_or_else(|| ego_name.clone());
             let c = index_of(&name).ok_or_else(|| TriangulationError::UnknownCamera {
                 path: pose_path.clone(),
                 record: format!("line {line_no}"),
@@ -205,7 +228,7 @@ pub fn read_trihands_take(dir: &Path) -> Result<Take> {
         .into_iter()
         .map(|(frame, hands)| TakeFrame { frame, world_from_camera: poses.remove(&frame).unwrap_or_default(), hands })
         .collect();
-    Ok(Take { name: tj.name, cameras, ego, frames })
+    Ok(Take { name, cameras, ego, frames })
 }
 
 /// Per frame, per hand, per camera keypoints.
