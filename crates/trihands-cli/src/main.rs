@@ -20,6 +20,8 @@ enum Command {
     Calib(cmd::calib::CalibArgs),
     /// Undistort images from a calibrated camera into an extent-matched pinhole.
     Undistort(cmd::undistort::UndistortArgs),
+    /// Detect hands and estimate 2-D joints and MANO parameters in every frame of a take's cameras (ONNX models).
+    Detect(cmd::detect::DetectArgs),
     /// Triangulate multi-view 2-D hand keypoints into 3-D joints.
     Triangulate(cmd::triangulate::TriangulateArgs),
     /// MANO hand model: fit to triangulated joints.
@@ -47,6 +49,7 @@ fn main() -> anyhow::Result<()> {
         Command::Demo(args) => cmd::demo::run(args),
         Command::Calib(args) => cmd::calib::run(args),
         Command::Undistort(args) => cmd::undistort::run(args),
+        Command::Detect(args) => cmd::detect::run(args),
         Command::Triangulate(args) => cmd::triangulate::run(args),
         Command::Mano(args) => cmd::mano::run(args),
         Command::Dataset(args) => cmd::dataset::run(args),

@@ -3,6 +3,7 @@
 pub mod calib;
 pub mod dataset;
 pub mod demo;
+pub mod detect;
 pub mod eval;
 pub mod experiment;
 pub mod fixture;

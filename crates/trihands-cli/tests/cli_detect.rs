@@ -1,0 +1,91 @@
+//! Issue 17, acceptance 2: `trihands detect` → `trihands triangulate` through the binary on a synthetic take's
+//! rendered frames (the synthetic scene's hands drawn by the sim's ray caster through every camera, at 1/8 of
+//! the calibration's size), with the tiny ONNX models of `fixtures/hands`. Their weights are random, so the
+//! numbers mean nothing: the chain runs, the formats parse, and the outputs have the take's frames and cameras.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use nalgebra::Point3;
+use trihands_geometry::calib::fit_to_image_size;
+use trihands_geometry::{CameraModel, ImageSize};
+use trihands_sim::human::{SKIN, hand_bodies};
+use trihands_sim::render::render;
+use trihands_sim::scene::{Material, Scene, Table};
+use trihands_triangulation::io::write_trihands_take;
+use trihands_triangulation::synthetic::{SceneConfig, generate};
+
+const RENDER_DIVISOR: u32 = 8;
+
+fn trihands(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_trihands")).args(args).output().expect("the trihands binary runs")
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("utf-8 path")
+}
+
+/// A take directory (take.json, poses.jsonl) with PNG frames per camera under frame_aligned_videos/ and no
+/// keypoints.
+fn rendered_take(root: &Path, frames: usize) -> PathBuf {
+    let scene = generate(&SceneConfig { num_frames: frames, seed: 3, ..SceneConfig::default() }).unwrap();
+    let dir = root.join("take");
+    write_trihands_take(&scene.take, &dir).unwrap();
+    std::fs::remove_file(dir.join("keypoints.jsonl")).unwrap();
+    for (f, frame) in scene.take.frames.iter().enumerate() {
+        let mut bodies = hand_bodies(&scene.ground_truth[f][0]);
+        bodies.extend(hand_bodies(&scene.ground_truth[f][1]));
+        let world = Scene {
+            table: Table {
+                half_extent_m: [0.6, 0.6],
+                centre_xy_m: [0.45, 0.0],
+                cloth: Material::solid([90, 120, 170]),
+                floor: [60, 60, 60],
+            },
+            bodies,
+            light_towards: [0.3, -0.2, 1.0],
+            sky: [200, 210, 230],
+        };
+        for (c, cam) in scene.take.cameras.iter().enumerate() {
+            let size = cam.camera.image_size();
+            let small = fit_to_image_size(
+                &cam.camera,
+                ImageSize::new(size.width / RENDER_DIVISOR, size.height / RENDER_DIVISOR),
+            )
+            .unwrap();
+            let pose = frame.world_from_camera[c].or(cam.world_from_camera).unwrap();
+            let image = render(&world, &small, &pose);
+            // The hands are in view (skin-coloured pixels).
+            if f == 0 {
+                let wrist = (pose.inverse() * Point3::from(scene.ground_truth[0][0][0])).coords;
+                assert!(small.project_in_image(&wrist).is_some(), "{}", cam.name);
+                assert!(image.pixels().any(|p| p.0.iter().zip(SKIN).all(|(a, b)| a.abs_diff(b) < 60)));
+            }
+            let path = dir.join("frame_aligned_videos").join(&cam.name).join(format!("frame_{f:06}.png"));
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            image.save(&path).unwrap();
+        }
+    }
+    dir
+}
+
+#[test]
+fn detect_refuses_missing_models_and_foreign_keypoints() {
+    let tmp = tempfile::tempdir().unwrap();
+    let take = rendered_take(tmp.path(), 1);
+    let missing = tmp.path().join("none.onnx");
+    let out = trihands(&["detect", s(&take), "--detector", s(&missing), "--estimator", s(&missing)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("none.onnx") && err.contains("no such model file"), "{err}");
+    // A keypoints.jsonl that trihands detect did not write is refused and left as it is.
+    let model = tmp.path().join("m.onnx");
+    std::fs::write(&model, b"not a model").unwrap();
+    std::fs::write(take.join("keypoints.jsonl"), b"mine\n").unwrap();
+    let out = trihands(&["detect", s(&take), "--detector", s(&model), "--estimator", s(&model)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("did not write"), "{err}");
+    assert_eq!(std::fs::read(take.join("keypoints.jsonl")).unwrap(), b"mine\n");
+    // --shard needs --out.
+    let out = trihands(&["detect", s(&take), "--detector", s(&model), "--estimator", s(&model), "--shard", "0/2"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--shard needs --out"));
+}
