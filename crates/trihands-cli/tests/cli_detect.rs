@@ -89,3 +89,79 @@ fn detect_refuses_missing_models_and_foreign_keypoints() {
     let out = trihands(&["detect", s(&take), "--detector", s(&model), "--estimator", s(&model), "--shard", "0/2"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("--shard needs --out"));
 }
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/hands").join(name)
+}
+
+#[test]
+fn detect_then_triangulate_with_the_tiny_onnx_models() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = 3;
+    let take = rendered_take(tmp.path(), frames);
+    let cameras: Vec<String> = {
+        let json: serde_json::Value = serde_json::from_slice(&std::fs::read(take.join("take.json")).unwrap()).unwrap();
+        json["cameras"].as_array().unwrap().iter().map(|c| c["name"].as_str().unwrap().to_owned()).collect()
+    };
+    let (det, est) = (fixture("tiny_detector.onnx"), fixture("tiny_estimator.onnx"));
+    // Random weights rarely clear a real threshold; the tiny detector's rows are YOLOv8's (no objectness).
+    let out = trihands(&[
+        "detect",
+        s(&take),
+        "--detector",
+        s(&det),
+        "--estimator",
+        s(&est),
+        "--score-threshold",
+        "0",
+        "--no-objectness",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert!(!lines.is_empty());
+    let mut seen_frames = std::collections::BTreeSet::new();
+    for line in &lines {
+        let frame = line["frame"].as_u64().unwrap() as usize;
+        assert!(frame < frames, "{line}");
+        seen_frames.insert(frame);
+        assert!(cameras.iter().any(|c| c == line["camera"].as_str().unwrap()), "{line}");
+        assert!(["left", "right"].contains(&line["hand"].as_str().unwrap()));
+        assert_eq!(line["keypoints"].as_array().unwrap().len(), 21);
+        let init = &line["mano_init"];
+        assert_eq!(init["global_orient"].as_array().unwrap().len(), 3);
+        assert_eq!(init["hand_pose"].as_array().unwrap().len(), 45);
+        assert_eq!(init["betas"].as_array().unwrap().len(), 10);
+        assert_eq!(line["box"].as_array().unwrap().len(), 4);
+    }
+    assert_eq!(seen_frames.len(), frames, "every frame has detections at threshold 0");
+    assert!(take.join("keypoints.detect.json").is_file());
+
+    // triangulate reads the file (the extra fields ignored) and writes a take parquet over the same frames.
+    let tri = tmp.path().join("tri");
+    let out = trihands(&["triangulate", s(&take), "--out", s(&tri)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let parquet = std::fs::read_dir(&tri)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .expect("a triangulation parquet");
+    let rows = trihands_triangulation::take_parquet::read_take_parquet(&parquet).unwrap();
+    assert!(!rows.is_empty());
+    assert!(rows.iter().all(|r| (r.frame as usize) < frames));
+
+    // Running again replaces what detect wrote (its manifest matches).
+    let again = trihands(&[
+        "detect",
+        s(&take),
+        "--detector",
+        s(&det),
+        "--estimator",
+        s(&est),
+        "--score-threshold",
+        "0",
+        "--no-objectness",
+    ]);
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap(), text, "deterministic");
+}

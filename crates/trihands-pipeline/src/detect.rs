@@ -729,11 +729,6 @@ pub fn write_keypoints(path: &Path, bytes: &[u8], mut manifest: DetectManifest) 
     Ok(())
 }
 
-/// Stands in for the ONNX runtime in builds without it: every call is this error.
-#[derive(Debug, thiserror::Error)]
-#[error("ONNX runtime not built: {0} needs trihands with the ONNX runtime (trihands_hands::onnx)")]
-pub struct OnnxNotBuilt(pub PathBuf);
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use trihands_hands::runtime::{HandDetector, HandEstimate, HandEstimator};
-use trihands_hands::{DecodeConfig, Detection};
+use trihands_hands::{DecodeConfig, Detection, onnx};
 use trihands_pipeline::detect::{
-    DetectConfig, DetectManifest, FRAMES_FOLDER, JointOrder, KEYPOINTS_FILE, OnnxNotBuilt, TakeFrames, detect_take,
+    DetectConfig, DetectManifest, FRAMES_FOLDER, JointOrder, KEYPOINTS_FILE, TakeFrames, detect_take,
     records_to_jsonl, write_keypoints,
 };
 use trihands_triangulation::batch::Shard;
@@ -56,9 +56,13 @@ pub struct DetectArgs {
     /// Detect only shard i of n of the frames (frame f belongs to shard f mod n), e.g. `--shard 3/16`.
     #[arg(long)]
     shard: Option<String>,
-    /// The detector's square input side (WiLoR's detector: 640).
-    #[arg(long, default_value_t = 640, value_parser = usize_in(32, 4096))]
-    detector_size: usize,
+    /// The detector's square input side (default: the model's `[1, 3, S, S]` input; 640, WiLoR's detector,
+    /// where the model leaves it dynamic).
+    #[arg(long, value_parser = usize_in(32, 4096))]
+    detector_size: Option<usize>,
+    /// The detector's rows have no objectness score: `[cx, cy, w, h, left, right]` (YOLOv8 exports).
+    #[arg(long)]
+    no_objectness: bool,
     /// Detections need a score above this (0 to 1).
     #[arg(long, default_value_t = 0.3, value_parser = f64_in(0.0, false, 1.0))]
     score_threshold: f64,
@@ -80,7 +84,6 @@ pub struct DetectArgs {
 }
 
 /// A detector behind a box (the models are chosen at run time).
-#[allow(dead_code)] // constructed by load_models once the ONNX runtime (branch onnx) is wired in
 struct AnyDetector(Box<dyn HandDetector + Send>);
 
 impl HandDetector for AnyDetector {
@@ -90,7 +93,6 @@ impl HandDetector for AnyDetector {
 }
 
 /// An estimator behind a box.
-#[allow(dead_code)] // as AnyDetector
 struct AnyEstimator(Box<dyn HandEstimator + Send>);
 
 impl HandEstimator for AnyEstimator {
@@ -102,14 +104,19 @@ impl HandEstimator for AnyEstimator {
     }
 }
 
-/// Loads the two models (one pair per worker thread).
+/// Loads the two models through ONNX Runtime (one pair per worker thread).
 fn load_models(
     detector: &Path,
-    _estimator: &Path,
-    _input_size: u32,
-    _decode: &DecodeConfig,
+    estimator: &Path,
+    input_size: Option<u32>,
+    decode: &DecodeConfig,
 ) -> trihands_pipeline::Result<(AnyDetector, AnyEstimator)> {
-    Err(trihands_hands::HandsError::Runtime(OnnxNotBuilt(detector.to_path_buf()).to_string()).into())
+    let mut yolo = onnx::yolo_detector(detector, *decode)?;
+    if let Some(side) = input_size {
+        yolo.input_size = side;
+    }
+    let estimator = onnx::OnnxEstimator::load(estimator, onnx::EstimatorConfig::default())?;
+    Ok((AnyDetector(Box::new(yolo)), AnyEstimator(Box::new(estimator))))
 }
 
 /// Runs `trihands detect`.
@@ -140,9 +147,10 @@ pub fn run(args: &DetectArgs) -> anyhow::Result<()> {
     let decode = DecodeConfig {
         score_threshold: args.score_threshold as f32,
         iou_threshold: args.iou_threshold as f32,
+        objectness: !args.no_objectness,
         ..DecodeConfig::default()
     };
-    let input_size = args.detector_size as u32;
+    let input_size = args.detector_size.map(|s| s as u32);
     // Load once here so that a bad model fails before any frame is read.
     drop(load_models(&args.detector, &args.estimator, input_size, &decode)?);
     let root = args.frames.clone().unwrap_or_else(|| args.take.join(FRAMES_FOLDER));
