@@ -1,5 +1,7 @@
 //! The crate's error type.
 
+use std::path::PathBuf;
+
 use trihands_geometry::GeometryError;
 
 /// Everything that can go wrong in hand pre- and post-processing. Bad input is an error, never a panic.
@@ -26,6 +28,43 @@ pub enum HandsError {
     /// Reported by a model runtime behind [`crate::runtime::TensorModel`].
     #[error("model runtime: {0}")]
     Runtime(String),
+    /// Reading or writing a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// A bad line of a box-pair file ([`crate::box_translation::read_box_pairs`]; line 0: the whole file).
+    #[error("{path}, line {line}: {reason}")]
+    BoxPairs {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A box translation checkpoint that cannot be read or written (header, checksum, record).
+    #[error("{path}: {message}")]
+    Weights {
+        /// The weights or header file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// An output path trihands will not replace (not a file it wrote, a symlink, a folder).
+    #[error("refusing to write {path}: {reason}")]
+    OutputRefused {
+        /// The output.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// Training diverged (a non-finite loss).
+    #[error("training: {0}")]
+    Training(String),
 }
 
 /// `Result` with [`HandsError`].

@@ -17,9 +17,13 @@
 //!   at `S/2`, left hands mirrored — and ImageNet normalisation ([`crop`]); for fisheye cameras the same
 //!   square through a local virtual pinhole ([`fisheye`]).
 //!
+//! * Box translation ([`box_translation`]): a small burn MLP mapping one detector's boxes to another's
+//!   convention (the paper's fix for the detector swap), its box-pair file and checkpoint formats.
+//!
 //! Goldens against OpenCV 4.10 live in `fixtures/hands/` (see its README for the measured tolerances).
 
 pub mod bbox;
+pub mod box_translation;
 pub mod crop;
 pub mod decode;
 pub mod error;
@@ -29,6 +33,7 @@ pub mod runtime;
 pub mod tensor;
 
 pub use bbox::{BoundingBox, Chirality, Detection};
+pub use box_translation::{BoxPair, BoxTranslationConfig, BoxTranslator};
 pub use crop::{CropConfig, HandCrop};
 pub use decode::{DecodeConfig, decode, decode_and_suppress, nms};
 pub use error::{HandsError, Result};
