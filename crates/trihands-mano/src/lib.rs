@@ -35,6 +35,8 @@
 //! * Noise ([`noise`]): per-keypoint, per-axis Gaussian fitted between two label sources; injection at k·σ from
 //!   a seeded ChaCha8 generator.
 //! * Keypoint files ([`io`]): the JSON / CSV format that `trihands mano fit` reads for one hand.
+//! * Estimator starts ([`estimator`]): the IK start from a single-view estimator's MANO pose (un-mirrored
+//!   for left hands, rotated into the fit's frame, the wrist placed on the target's).
 //! * Takes ([`take_fit`]): both hands of a triangulated take's parquet fitted, every input row kept (invalid
 //!   ones marked), written as a fit parquet with parameters, per-frame fit errors and tool poses.
 //!
@@ -66,6 +68,7 @@
 //! ```
 
 pub mod error;
+pub mod estimator;
 pub mod forward;
 pub mod ik;
 pub mod io;

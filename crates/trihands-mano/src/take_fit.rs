@@ -9,6 +9,9 @@
 //!   ego camera's (`joints_ego`), so the tool poses are `camera_from_tool`, as the policy's actions are.
 //! * **Warm start** (optional): frames of one hand are fitted in order, each from the previous fit, restarting
 //!   from the rigid initial guess after a gap in the frame indices.
+//! * **Estimator starts** (optional, [`fit_take_with_starts`]): a row given an [`EstimatorPose`] (in the fit's
+//!   frame) starts from it ([`estimator_start`]) instead of the rigid rest-pose guess, warm start or not; rows
+//!   without one start as above. Each fitted row records its start ([`FitStart`]).
 //! * **Sequence fit** (optional, [`TakeFitOptions::sequence`]): the per-frame fits of a hand are refined by one
 //!   [`crate::sequence`] fit of all its fitted rows: one β for the hand, a second-difference smoothness term,
 //!   split into runs wherever a frame index is missing (rows that were not fitted are such gaps). The output
@@ -42,6 +45,7 @@ use trihands_triangulation::joints::Hand;
 use trihands_triangulation::take_parquet::HandFrameRow;
 
 use crate::error::{ManoError, Result};
+use crate::estimator::{EstimatorPose, estimator_start};
 use crate::forward::{HandPose, ManoParams};
 use crate::ik::{FrameFit, IkOptions, IkSolver, IkTarget, initial_guess};
 use crate::keypoints::KeypointOrder;
@@ -122,11 +126,25 @@ impl SkipReason {
     }
 }
 
+/// Where a fitted row's IK started.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitStart {
+    /// The rest hand rigidly aligned to the target's palm ([`initial_guess`]).
+    Rest,
+    /// The previous frame's fit (warm start).
+    Previous,
+    /// The estimator's pose ([`estimator_start`]).
+    Estimator,
+}
+
 /// A fitted row.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FittedHand {
     /// The IK result.
     pub fit: FrameFit,
+    /// Where the per-frame IK started.
+    pub start: FitStart,
     /// The 45 hand-pose values as the model applies them (see the module docs).
     pub hand_pose: [f64; HAND_POSE_DIM],
     /// `frame_from_tool` in the keypoint frame.
@@ -169,8 +187,23 @@ impl TakeFit {
 /// The model for each hand (right = index 0, left = 1); `None` leaves that hand's rows unfitted.
 pub type HandModels<'a> = [Option<&'a ManoModel>; 2];
 
-/// Fits every fittable row of a take (see the module docs).
+/// Fits every fittable row of a take (see the module docs), each from the rest-pose guess (or warm-started).
 pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts: &TakeFitOptions) -> Result<TakeFit> {
+    fit_take_with_starts(take, rows, models, opts, &vec![None; rows.len()])
+}
+
+/// [`fit_take`] with an estimator's pose for some rows: `starts[i]` (in the fit's frame, [`TakeFitOptions::frame`])
+/// is row `i`'s IK start; rows with `None` start from the rest-pose guess or the previous frame.
+pub fn fit_take_with_starts(
+    take: &str,
+    rows: &[HandFrameRow],
+    models: HandModels<'_>,
+    opts: &TakeFitOptions,
+    starts: &[Option<EstimatorPose>],
+) -> Result<TakeFit> {
+    if starts.len() != rows.len() {
+        return Err(ManoError::InvalidInput(format!("{} estimator starts for {} rows", starts.len(), rows.len())));
+    }
     if !(3..=21).contains(&opts.min_joints) {
         return Err(ManoError::InvalidInput(format!("min_joints {} is not in 3..=21", opts.min_joints)));
     }
@@ -213,22 +246,36 @@ pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts:
             None => opts.ik.clone(),
         };
         let solver = IkSolver::new(model, per_frame_ik)?;
-        let fits: Vec<FrameFit> = if opts.warm_start {
+        let rest_or_estimator = |k: usize, t: &IkTarget| -> Result<(ManoParams, FitStart)> {
+            Ok(match &starts[todo[k]] {
+                Some(pose) => (estimator_start(model, pose, t)?, FitStart::Estimator),
+                None => (initial_guess(model, t, opts.ik.flat_hand_mean)?, FitStart::Rest),
+            })
+        };
+        let (fits, used): (Vec<FrameFit>, Vec<FitStart>) = if opts.warm_start {
             let mut fits: Vec<FrameFit> = Vec::with_capacity(targets.len());
+            let mut used = Vec::with_capacity(targets.len());
             for (k, t) in targets.iter().enumerate() {
                 let contiguous = k > 0 && rows[todo[k]].frame == rows[todo[k - 1]].frame + 1;
-                let init = match fits.last() {
-                    Some(prev) if contiguous => prev.params.clone(),
-                    _ => initial_guess(model, t, opts.ik.flat_hand_mean)?,
+                let (init, start) = match fits.last() {
+                    Some(prev) if contiguous && starts[todo[k]].is_none() => (prev.params.clone(), FitStart::Previous),
+                    _ => rest_or_estimator(k, t)?,
                 };
                 fits.push(solver.fit_frame(t, &init)?);
+                used.push(start);
             }
-            fits
+            (fits, used)
         } else {
             targets
                 .par_iter()
-                .map(|t| solver.fit_frame(t, &initial_guess(model, t, opts.ik.flat_hand_mean)?))
-                .collect::<Result<_>>()?
+                .enumerate()
+                .map(|(k, t)| {
+                    let (init, start) = rest_or_estimator(k, t)?;
+                    Ok((solver.fit_frame(t, &init)?, start))
+                })
+                .collect::<Result<Vec<_>>>()?
+                .into_iter()
+                .unzip()
         };
         let fits = match &sequence_solver {
             Some(seq) if !fits.is_empty() => {
@@ -239,10 +286,10 @@ pub fn fit_take(take: &str, rows: &[HandFrameRow], models: HandModels<'_>, opts:
             _ => fits,
         };
         let fixed = mano_to_tcp_for(model.side);
-        for (&i, fit) in todo.iter().zip(fits) {
+        for ((&i, fit), start) in todo.iter().zip(fits).zip(used) {
             let hand_pose = fit.params.full_hand_pose(model)?;
             let tool = tcp_pose(model, &fit.params, &fixed)?;
-            fitted[i] = Some(FittedHand { fit, hand_pose, tool });
+            fitted[i] = Some(FittedHand { fit, start, hand_pose, tool });
         }
     }
     let out = rows
