@@ -21,6 +21,7 @@ pub mod config;
 pub mod deploy;
 pub mod error;
 pub mod fit;
+pub mod fit_init;
 pub mod human;
 pub mod joint_space;
 pub mod pose_file;
