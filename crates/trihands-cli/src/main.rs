@@ -22,6 +22,8 @@ enum Command {
     Undistort(cmd::undistort::UndistortArgs),
     /// Triangulate multi-view 2-D hand keypoints into 3-D joints.
     Triangulate(cmd::triangulate::TriangulateArgs),
+    /// Hand front end helpers: the box translation model between detectors' box conventions.
+    Hands(cmd::hands::HandsArgs),
     /// MANO hand model: fit to triangulated joints.
     Mano(cmd::mano::ManoArgs),
     /// Build, import, inspect and plot human and robot datasets.
@@ -48,6 +50,7 @@ fn main() -> anyhow::Result<()> {
         Command::Calib(args) => cmd::calib::run(args),
         Command::Undistort(args) => cmd::undistort::run(args),
         Command::Triangulate(args) => cmd::triangulate::run(args),
+        Command::Hands(args) => cmd::hands::run(args),
         Command::Mano(args) => cmd::mano::run(args),
         Command::Dataset(args) => cmd::dataset::run(args),
         Command::Policy(args) => cmd::policy::run(args),

@@ -8,6 +8,8 @@
 //! Inputs:
 //! * a take's `<take>.parquet` from `trihands triangulate`: both hands (`--left-model` for the left one), every
 //!   row kept; output a fit parquet (`trihands_mano::take_fit`), tool poses in the ego camera frame by default;
+//!   `--init estimator --take <take dir>` starts each hand-frame's IK from the single-view estimator's MANO pose
+//!   in the take's `keypoints.jsonl` (`mano_init`, see `trihands_pipeline::fit_init`) instead of the rest hand;
 //! * one hand's keypoints: see `trihands_mano::io` (JSON `{"order": "ego_exo4d", "frames": [[[x,y,z]|null ×21],
 //!   …]}` or a 64-column CSV `frame, x0, y0, z0, …` in Ego-Exo4D order, metres); output JSON.
 
@@ -22,7 +24,7 @@ use trihands_mano::take_fit::KeypointFrame;
 use trihands_mano::tool::{mano_to_tcp_for, tcp_pose};
 use trihands_mano::{BatchSummary, FrameFit, IkOptions, IkSolver, LoadOptions, ManoModel, PoseSpace, Side};
 use trihands_mano::{SequenceOptions, SequenceSolver};
-use trihands_pipeline::fit::{FitHands, FitModels, FitStageConfig, fit_stage};
+use trihands_pipeline::fit::{FitHands, FitInit, FitModels, FitStageConfig, fit_stage_with_take};
 
 /// Arguments of `trihands mano`.
 #[derive(clap::Args, Debug)]
@@ -55,6 +57,15 @@ impl From<Hands> for FitHands {
     }
 }
 
+/// Where a take fit's IK starts.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum Init {
+    /// The rest hand rigidly aligned to the palm (or the previous frame with --warm-start).
+    Rest,
+    /// The estimator's MANO pose from the take's keypoints.jsonl (`mano_init`); needs --take.
+    Estimator,
+}
+
 /// Which triangulated joints of a take are fitted.
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 enum FitFrame {
@@ -78,7 +89,7 @@ enum ManoCommand {
     /// Fit MANO to per-frame 21-keypoint targets: a triangulated take (.parquet, both hands) or one hand's
     /// keypoints (.json or .csv).
     #[command(
-        after_help = "A take parquet (from `trihands triangulate`) gives a fit parquet with one row per input row: rows the triangulation dropped, rows of a hand without a model (see --hands) and rows with fewer than --min-joints joints are kept with valid = false and a status saying why. An existing --out file is replaced only when it is a MANO fit trihands wrote; the write is atomic. For a take, the settings (trihands_pipeline::fit::FitStageConfig: hands, frame, min_joints, warm_start, ik, sequence) come from --config FILE (TOML or JSON; --print-config writes every field with its default), and the flags given override it."
+        after_help = "A take parquet (from `trihands triangulate`) gives a fit parquet with one row per input row: rows the triangulation dropped, rows of a hand without a model (see --hands) and rows with fewer than --min-joints joints are kept with valid = false and a status saying why. An existing --out file is replaced only when it is a MANO fit trihands wrote; the write is atomic. For a take, the settings (trihands_pipeline::fit::FitStageConfig: hands, frame, min_joints, warm_start, ik, sequence) come from --config FILE (TOML or JSON; --print-config writes every field with its default), and the flags given override it. --init estimator (config: init = \"estimator\") starts the IK from the estimator's MANO pose in --take's keypoints.jsonl (mano_init) where there is one, the rest pose elsewhere; the counts are printed."
     )]
     Fit {
         /// Input: `<take>.parquet` from `trihands triangulate`, or keypoints (.json or .csv, metres; see
@@ -108,6 +119,15 @@ enum ManoCommand {
         /// Take only: fit the ego-camera joints (tool poses camera_from_tool; the default) or the world joints.
         #[arg(long, value_enum)]
         frame: Option<FitFrame>,
+        /// Take only: where each hand-frame's IK starts (default rest); `estimator` reads `mano_init` from
+        /// --take's keypoints.jsonl (the ego camera's line, else the most confident other camera's, rotated
+        /// into the fit's frame) and falls back to the rest start where there is none.
+        #[arg(long, value_enum)]
+        init: Option<Init>,
+        /// Take only: the trihands take directory the parquet was triangulated from (take.json, poses.jsonl,
+        /// keypoints.jsonl), read by --init estimator.
+        #[arg(long, value_name = "DIR")]
+        take: Option<PathBuf>,
         /// Take only: fewest joints present for a hand-frame to be fitted (3 to 21; default 6).
         #[arg(long, value_parser = super::limits::usize_in(3, 21))]
         min_joints: Option<usize>,
@@ -189,6 +209,8 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             left_model,
             hands,
             frame,
+            init,
+            take,
             min_joints,
             side,
             pca,
@@ -212,6 +234,12 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             }
             if let Some(m) = min_joints {
                 cfg.min_joints = *m;
+            }
+            if let Some(i) = init {
+                cfg.init = match i {
+                    Init::Rest => FitInit::Rest,
+                    Init::Estimator => FitInit::Estimator,
+                };
             }
             if let Some(k) = pca {
                 cfg.ik.pose_space = PoseSpace::Pca(*k);
@@ -239,11 +267,12 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
             if keypoints.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet")) {
                 anyhow::ensure!(side.is_none(), "--side is for keypoint files; a take's --model is the right hand's");
                 let models = FitModels { right: model.clone(), left: left_model.clone() };
-                return fit_take_file(keypoints, &models, &cfg, out);
+                return fit_take_file(keypoints, &models, &cfg, take.as_deref(), out);
             }
             anyhow::ensure!(
-                left_model.is_none() && hands.is_none() && config.is_none(),
-                "--left-model, --hands and --config are for a take parquet; {} is a keypoint file of one hand",
+                left_model.is_none() && hands.is_none() && config.is_none() && init.is_none() && take.is_none(),
+                "--left-model, --hands, --init, --take and --config are for a take parquet; {} is a keypoint file \
+                 of one hand",
                 keypoints.display()
             );
             let (opts, sequence_opts, warm_start) = (cfg.ik, cfg.sequence, cfg.warm_start);
@@ -323,8 +352,14 @@ pub fn run(args: &ManoArgs) -> anyhow::Result<()> {
 }
 
 /// `mano fit` of a take parquet: both hands (as selected), every row kept, a fit parquet out.
-fn fit_take_file(input: &Path, models: &FitModels, cfg: &FitStageConfig, out: &Path) -> anyhow::Result<()> {
-    let report = fit_stage(input, models, cfg, out).with_context(|| {
+fn fit_take_file(
+    input: &Path,
+    models: &FitModels,
+    cfg: &FitStageConfig,
+    take: Option<&Path>,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let report = fit_stage_with_take(input, models, cfg, take, out).with_context(|| {
         let hint = if models.left.is_none() && cfg.hands == FitHands::Both {
             " (for left-hand frames pass --left-model <MANO_LEFT file>, or --hands right to keep them unfitted)"
         } else {
@@ -332,15 +367,31 @@ fn fit_take_file(input: &Path, models: &FitModels, cfg: &FitStageConfig, out: &P
         };
         format!("fitting {}{hint}", input.display())
     })?;
-    for hand in &report.hands {
+    for (k, hand) in report.hands.iter().enumerate() {
         println!(
-            "{} {}: {}/{} hand-frames fitted, mean keypoint error {:.3} mm",
+            "{} {}: {}/{} hand-frames fitted, mean keypoint error {:.3} mm, converged {:.1} %, {:.1} iterations/frame",
             report.take,
             hand.hand.name(),
             hand.fitted,
             hand.rows,
-            hand.mean_error_m * 1e3
+            hand.mean_error_m * 1e3,
+            100.0 * hand.converged_fraction,
+            hand.mean_iterations
         );
+        if let Some(sources) = &report.init_sources {
+            let s = &sources[k];
+            println!(
+                "  starts: {} from the estimator ({} ego camera, {} other camera), {} rest ({} without mano_init, \
+                 {} without a camera pose), {} warm",
+                hand.estimator_starts,
+                s.ego_camera,
+                s.other_camera,
+                hand.rest_starts,
+                s.missing,
+                s.no_camera_pose,
+                hand.previous_starts
+            );
+        }
     }
     println!("{} rows ({} frame) → {}", report.rows, report.frame.name(), out.display());
     Ok(())

@@ -6,6 +6,7 @@ pub mod demo;
 pub mod eval;
 pub mod experiment;
 pub mod fixture;
+pub mod hands;
 pub mod joint_space;
 pub mod mano;
 pub mod plots;
