@@ -18,13 +18,6 @@ use trihands_mano::{HandPose, LoadOptions, ManoModel, ManoParams, Side};
 
 const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano/synthetic_mano_right.npz");
 
-fn numeric(a: &NdArray) -> Vec<f64> {
-    match &a.data {
-        NdData::Numeric(v) => v.clone(),
-        NdData::Text(_) => panic!("text array"),
-    }
-}
-
 /// `.npy` version 1.0 of a little-endian f8 array.
 fn npy(shape: &[usize], values: &[f64]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();

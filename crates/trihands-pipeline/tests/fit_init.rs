@@ -109,7 +109,7 @@ fn make_take(model: &ManoModel) -> Synthetic {
 }
 
 fn mano_init(orient: &Vector3<f64>, hand: &[f64]) -> Value {
-    json!({"global_orient": [orient.x, orient.y, orient.z], "hand_pose": hand, "betas": [0.0; 10]})
+    json!({"global_orient": [orient.x, orient.y, orient.z], "hand_pose": hand, "betas": vec![0.0; 10]})
 }
 
 /// Writes `mano_init` into the take's keypoint lines: the ego line of frames `< EXO_INIT`; for frames in
