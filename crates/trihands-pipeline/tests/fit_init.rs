@@ -241,11 +241,16 @@ fn estimator_start_through_the_fit_stage_against_the_rest_start() {
         let want = &synthetic.estimator[row.frame as usize];
         match start {
             Some(s) => {
-                let gap = Rotation3::new(s.global_orient).angle_to(&Rotation3::new(want.global_orient));
-                assert!(gap < 1e-9, "frame {}: root off by {gap} rad", row.frame);
-                assert_eq!(HandPose::AxisAngle(s.hand_pose.clone()), want.hand_pose);
+                let gap = (Rotation3::new(s.global_orient).into_inner()
+                    - Rotation3::new(want.global_orient).into_inner())
+                .amax();
+                assert!(gap < 1e-9, "frame {}: root matrix off by {gap}", row.frame);
+                let HandPose::AxisAngle(hp) = &want.hand_pose else { unreachable!() };
+                // (serde_json's default float parser may differ from the written value in the last bit.)
+                assert!(s.hand_pose.iter().zip(hp).all(|(a, b)| (a - b).abs() < 1e-12), "frame {}", row.frame);
             }
-            None => assert!(row.frame >= NO_INIT, "frame {} has no start", row.frame),
+            // (The left hand is not in the take: its rows have no joints and no start.)
+            None => assert!(row.frame >= NO_INIT || !row.has_joints(), "frame {} has no start", row.frame),
         }
     }
     // Not worse than the rest start: convergence, accuracy, iterations.
