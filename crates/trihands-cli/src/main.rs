@@ -24,6 +24,8 @@ enum Command {
     Detect(cmd::detect::DetectArgs),
     /// Triangulate multi-view 2-D hand keypoints into 3-D joints.
     Triangulate(cmd::triangulate::TriangulateArgs),
+    /// Hand front end helpers: the box translation model between detectors' box conventions.
+    Hands(cmd::hands::HandsArgs),
     /// MANO hand model: fit to triangulated joints.
     Mano(cmd::mano::ManoArgs),
     /// Build, import, inspect and plot human and robot datasets.
@@ -51,6 +53,7 @@ fn main() -> anyhow::Result<()> {
         Command::Undistort(args) => cmd::undistort::run(args),
         Command::Detect(args) => cmd::detect::run(args),
         Command::Triangulate(args) => cmd::triangulate::run(args),
+        Command::Hands(args) => cmd::hands::run(args),
         Command::Mano(args) => cmd::mano::run(args),
         Command::Dataset(args) => cmd::dataset::run(args),
         Command::Policy(args) => cmd::policy::run(args),

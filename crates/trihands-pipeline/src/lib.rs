@@ -23,6 +23,7 @@ pub mod deploy;
 pub mod detect;
 pub mod error;
 pub mod fit;
+pub mod fit_init;
 pub mod human;
 pub mod joint_space;
 pub mod pose_file;

@@ -10,8 +10,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use trihands_hands::runtime::{HandDetector, HandEstimate, HandEstimator};
 use trihands_hands::{DecodeConfig, Detection, onnx};
 use trihands_pipeline::detect::{
-    DetectConfig, DetectManifest, FRAMES_FOLDER, JointOrder, KEYPOINTS_FILE, TakeFrames, detect_take,
-    records_to_jsonl, write_keypoints,
+    DetectConfig, DetectManifest, FRAMES_FOLDER, JointOrder, KEYPOINTS_FILE, TakeFrames, detect_take, records_to_jsonl,
+    write_keypoints,
 };
 use trihands_triangulation::batch::Shard;
 use trihands_triangulation::io::read_take_cameras;

@@ -7,6 +7,7 @@ pub mod detect;
 pub mod eval;
 pub mod experiment;
 pub mod fixture;
+pub mod hands;
 pub mod joint_space;
 pub mod mano;
 pub mod plots;
