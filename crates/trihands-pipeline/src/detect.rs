@@ -222,7 +222,7 @@ pub fn mano_init_in_camera(crop: &Crop, estimate: &HandEstimate) -> std::result:
         let in_camera = c.camera_from_virtual * Rotation3::new(Vector3::from(global_orient));
         global_orient = axis_angle(&in_camera);
     }
-    let n_joints = if estimate.hand_pose.len() % 9 == 0 && estimate.hand_pose.len() != 45 {
+    let n_joints = if estimate.hand_pose.len().is_multiple_of(9) && estimate.hand_pose.len() != 45 {
         estimate.hand_pose.len() / 9
     } else {
         estimate.hand_pose.len() / 3

@@ -85,6 +85,8 @@ impl From<FitFrame> for KeypointFrame {
 }
 
 #[derive(clap::Subcommand, Debug)]
+// Parsed once per process; boxing the fit arguments would only obscure clap's derive.
+#[allow(clippy::large_enum_variant)]
 enum ManoCommand {
     /// Fit MANO to per-frame 21-keypoint targets: a triangulated take (.parquet, both hands) or one hand's
     /// keypoints (.json or .csv).
