@@ -105,17 +105,20 @@ fn detect_then_triangulate_with_the_tiny_onnx_models() {
     };
     let (det, est) = (fixture("tiny_detector.onnx"), fixture("tiny_estimator.onnx"));
     // Random weights rarely clear a real threshold; the tiny detector's rows are YOLOv8's (no objectness).
-    let out = trihands(&[
-        "detect",
-        s(&take),
-        "--detector",
-        s(&det),
-        "--estimator",
-        s(&est),
-        "--score-threshold",
-        "0",
-        "--no-objectness",
-    ]);
+    let detect = || {
+        trihands(&[
+            "detect",
+            s(&take),
+            "--detector",
+            s(&det),
+            "--estimator",
+            s(&est),
+            "--score-threshold",
+            "0",
+            "--no-objectness",
+        ])
+    };
+    let out = detect();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap();
     let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
@@ -151,17 +154,7 @@ fn detect_then_triangulate_with_the_tiny_onnx_models() {
     assert!(rows.iter().all(|r| (r.frame as usize) < frames));
 
     // Running again replaces what detect wrote (its manifest matches).
-    let again = trihands(&[
-        "detect",
-        s(&take),
-        "--detector",
-        s(&det),
-        "--estimator",
-        s(&est),
-        "--score-threshold",
-        "0",
-        "--no-objectness",
-    ]);
+    let again = detect();
     assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
     assert_eq!(std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap(), text, "deterministic");
 }

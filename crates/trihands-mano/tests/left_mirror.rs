@@ -16,25 +16,10 @@ use trihands_mano::estimator::{EstimatorPose, mirror_axis_angle, mirror_hand_pos
 use trihands_mano::npz::{NdArray, NdData, read_npz};
 use trihands_mano::{HandPose, LoadOptions, ManoModel, ManoParams, Side};
 
-const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano/synthetic_mano_right.npz");
+mod common;
+use common::npy_f8;
 
-/// `.npy` version 1.0 of a little-endian f8 array.
-fn npy(shape: &[usize], values: &[f64]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
-}
+const MODEL: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano/synthetic_mano_right.npz");
 
 /// Writes the mirror image of the right model as the official release lays out `MANO_LEFT`: vertices and joint
 /// offsets mirrored (x → −x), pose directions mirrored (`(R − I)` entries of `M R M` and the x offsets change
@@ -71,7 +56,7 @@ fn write_official_like_left(path: &Path) {
     let opts = zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Stored);
     for (key, shape, v) in out {
         zip.start_file(format!("{key}.npy"), opts).unwrap();
-        zip.write_all(&npy(&shape, &v)).unwrap();
+        zip.write_all(&npy_f8(&shape, &v)).unwrap();
     }
     zip.finish().unwrap();
 }

@@ -7,6 +7,9 @@ use trihands_mano::npz::NdData;
 use trihands_mano::pickle::{dict_entries, to_ndarray, unpickle};
 use trihands_mano::{LoadOptions, ManoError, ManoModel, Side};
 
+mod common;
+use common::npy_f8;
+
 const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/mano");
 
 fn fixture(name: &str) -> String {
@@ -94,23 +97,6 @@ fn rewritten(edit: impl Fn(&mut Vec<(String, Vec<u8>)>)) -> tempfile::TempDir {
     }
     w.finish().unwrap();
     dir
-}
-
-fn npy_f8(shape: &[usize], values: &[f64]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
 }
 
 #[test]
