@@ -26,7 +26,8 @@
 //! with the entry's own tensor, so a parameter whose gradient is small (a deep projection, a residual
 //! branch) or zero in exact arithmetic (SigLIP's key biases, by the softmax's shift invariance) carries
 //! errors at the model's scale (observed: gradients within 3e-7 of it; updates within 2.4e-5, the f32
-//! spacing of the weights they are added to). The step uses Adam with `ε = 1`: Adam's first update is
+//! spacing of the weights they are added to). Updates also get one f32 spacing of their weight per backend,
+//! since each backend rounds `θ₁` to f32 (see [`compare_named`]). The step uses Adam with `ε = 1`: Adam's first update is
 //! `lr·g/(|g| + ε)`, with the usual `ε = 1e-8` about `lr·sign(g)`, which amplifies a rounding difference in a near-zero gradient entry into
 //! a `2·lr` jump — a property of Adam, not of a backend; with `ε = 1` the update is smooth in `g` and
 //! still exercises the moments, bias correction, clipping and both parameter groups.
@@ -92,6 +93,8 @@ struct Run {
     grads: Vec<(String, Vec<f32>)>,
     log: StepLog,
     update: Vec<(String, Vec<f32>)>,
+    /// The weights before the step, `θ₀` (the same on every backend).
+    weights: Vec<(String, Vec<f32>)>,
     actions: Vec<f32>,
 }
 
@@ -136,14 +139,14 @@ fn run(name: &'static str, c: &PolicyConfig, stats: &PolicyStats, batch: &TrainB
     let log = tr.step(&mut task).expect("step");
     let update = params(&tr.model)
         .into_iter()
-        .zip(before)
+        .zip(before.clone())
         .map(|((name, after), (_, b))| (name, after.iter().zip(&b).map(|(a, b)| a - b).collect()))
         .collect();
     let obs = task.batch(Embodiment::Robot, 2, &mut step_rng(6, 0)).obs;
     let noise: Vec<f32> = trihands_policy::flow::gaussian(&mut step_rng(7, 0), 2 * c.horizon * c.robot.action_dim);
     let actions = Policy::from_trainer(&tr).act_with_noise(&obs, &noise).expect("act").actions;
     eprintln!("{name}: forward, backward, one step and a 10-step sample in {:.1?}", t0.elapsed());
-    Run { name, loss: loss_v, latent, grads: cg.out, log, update, actions }
+    Run { name, loss: loss_v, latent, grads: cg.out, log, update, weights: before, actions }
 }
 
 /// Largest absolute and relative (to the tensor's largest magnitude) difference.
@@ -156,13 +159,19 @@ struct Diff {
 /// Checks `x` against `y` with the tolerance of the module docs (plus an absolute `floor`); returns the largest
 /// differences.
 fn compare(what: &str, x: &[f32], y: &[f32], floor: f32) -> Diff {
+    compare_elements(what, x, y, floor, &[])
+}
+
+/// [`compare`] with a further floor per element (`element_floor[i]`; empty: none).
+fn compare_elements(what: &str, x: &[f32], y: &[f32], floor: f32, element_floor: &[f32]) -> Diff {
     assert_eq!(x.len(), y.len(), "{what}: length");
     let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
     assert!(x.iter().chain(y).all(|v| v.is_finite()), "{what}: non-finite values");
     let mut d = Diff::default();
     for (i, (a, b)) in x.iter().zip(y).enumerate() {
         let e = (a - b).abs();
-        assert!(e <= RTOL * b.abs() + RTOL * scale + floor, "{what}[{i}]: {a} vs {b} (tensor scale {scale})");
+        let own = element_floor.get(i).copied().unwrap_or(0.0);
+        assert!(e <= RTOL * b.abs() + RTOL * scale + floor + own, "{what}[{i}]: {a} vs {b} (tensor scale {scale})");
         d.abs = d.abs.max(e);
         if scale > 0.0 {
             d.rel = d.rel.max(e / scale);
@@ -171,14 +180,26 @@ fn compare(what: &str, x: &[f32], y: &[f32], floor: f32) -> Diff {
     d
 }
 
-/// [`compare`] per tensor, with the floor [`GLOBAL`] × the largest magnitude of all of `y`'s tensors.
-fn compare_named(what: &str, x: &[(String, Vec<f32>)], y: &[(String, Vec<f32>)]) -> Diff {
+/// [`compare`] per tensor, with the floor [`GLOBAL`] × the largest magnitude of all of `y`'s tensors, and for
+/// updates (`weights` = `θ₀`, else empty) one f32 spacing of the weight per backend: each stores `θ₁` rounded
+/// to the nearest f32, so two correct backends' `θ₁ − θ₀` can differ by `ulp(θ₁) ≤ ε_f32·|θ₁|` however they
+/// order the step's operations (burn's fused optimiser kernels round like flex, its unfused ops need not).
+fn compare_named(
+    what: &str,
+    x: &[(String, Vec<f32>)],
+    y: &[(String, Vec<f32>)],
+    weights: &[(String, Vec<f32>)],
+) -> Diff {
     assert_eq!(x.len(), y.len(), "{what}: tensor count");
     let global = y.iter().flat_map(|(_, v)| v).fold(0f32, |m, v| m.max(v.abs()));
     let mut d = Diff::default();
-    for ((nx, vx), (ny, vy)) in x.iter().zip(y) {
+    for (k, ((nx, vx), (ny, vy))) in x.iter().zip(y).enumerate() {
         assert_eq!(nx, ny, "{what}: module order");
-        let e = compare(&format!("{what} {nx}"), vx, vy, GLOBAL * global);
+        let spacing: Vec<f32> = weights
+            .get(k)
+            .map(|(_, w)| w.iter().zip(vy).map(|(w, u)| 2.0 * f32::EPSILON * (w + u).abs()).collect())
+            .unwrap_or_default();
+        let e = compare_elements(&format!("{what} {nx}"), vx, vy, GLOBAL * global, &spacing);
         d.abs = d.abs.max(e.abs);
     }
     // Relative to the largest value of the whole model (per-tensor ratios are noise for the zero gradients).
@@ -191,10 +212,10 @@ fn compare_runs(x: &Run, y: &Run) {
     let report = |what: &str, d: Diff| eprintln!("{pair}: {what:<9} max abs {:.2e}, max rel {:.2e}", d.abs, d.rel);
     report("loss", compare(&format!("{pair} loss"), &x.loss, &y.loss, 0.0));
     report("latents", compare(&format!("{pair} latents"), &x.latent, &y.latent, 0.0));
-    report("grads", compare_named(&format!("{pair} grad"), &x.grads, &y.grads));
+    report("grads", compare_named(&format!("{pair} grad"), &x.grads, &y.grads, &[]));
     let logs = |l: &StepLog| [l.robot, l.human.unwrap_or(f64::NAN), l.total, l.grad_norm].map(|v| v as f32);
     report("step log", compare(&format!("{pair} step log"), &logs(&x.log), &logs(&y.log), 0.0));
-    report("update", compare_named(&format!("{pair} update"), &x.update, &y.update));
+    report("update", compare_named(&format!("{pair} update"), &x.update, &y.update, &y.weights));
     report("actions", compare(&format!("{pair} actions"), &x.actions, &y.actions, 0.0));
 }
 
