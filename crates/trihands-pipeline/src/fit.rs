@@ -72,7 +72,7 @@ impl Default for FitStageConfig {
 }
 
 impl FitStageConfig {
-    /// The options of [`fit_take`].
+    /// The options of [`trihands_mano::take_fit::fit_take`].
     pub fn take_options(&self) -> TakeFitOptions {
         TakeFitOptions {
             ik: self.ik.clone(),

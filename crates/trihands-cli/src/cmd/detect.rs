@@ -47,10 +47,10 @@ pub struct DetectArgs {
     /// The single-view hand estimator (ONNX; WiLoR / HaMeR style).
     #[arg(long)]
     estimator: PathBuf,
-    /// The folder of per-camera videos or frame folders (default <take>/frame_aligned_videos).
+    /// The folder of per-camera videos or frame folders (default TAKE/frame_aligned_videos).
     #[arg(long)]
     frames: Option<PathBuf>,
-    /// Output file (default <take>/keypoints.jsonl; required with --shard).
+    /// Output file (default TAKE/keypoints.jsonl; required with --shard).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Detect only shard i of n of the frames (frame f belongs to shard f mod n), e.g. `--shard 3/16`.

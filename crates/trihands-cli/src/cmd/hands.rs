@@ -35,7 +35,7 @@ enum HandsCommand {
         /// Box pairs (JSONL).
         #[arg(long)]
         pairs: PathBuf,
-        /// Output weights file (the header goes to <out>.json).
+        /// Output weights file (the header goes to OUT.json).
         #[arg(long)]
         out: PathBuf,
         /// Passes over the training pairs (default 200).
@@ -62,7 +62,7 @@ enum HandsCommand {
     },
     /// Translate boxes with a trained box translation model.
     TranslateBoxes {
-        /// The weights file written by train-box-translation (its header <model>.json beside it).
+        /// The weights file written by train-box-translation (its header MODEL.json beside it).
         #[arg(long)]
         model: PathBuf,
         /// Boxes (JSONL: image_size, hand, box; or a pair file: image_size, hand, from, to).
