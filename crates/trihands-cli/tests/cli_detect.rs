@@ -158,3 +158,50 @@ fn detect_then_triangulate_with_the_tiny_onnx_models() {
     assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
     assert_eq!(std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap(), text, "deterministic");
 }
+
+/// The same chain from mp4 videos (one per camera, encoded from the rendered frames): detect decodes them
+/// through the dataset crate's `video` feature, and the lines are the frames' lines.
+#[cfg(feature = "video")]
+#[test]
+fn detect_reads_mp4_videos() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = 3;
+    let take = rendered_take(tmp.path(), frames);
+    let root = take.join("frame_aligned_videos");
+    let mut cameras = Vec::new();
+    for entry in std::fs::read_dir(&root).unwrap() {
+        let folder = entry.unwrap().path();
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&folder).unwrap().map(|e| e.unwrap().path()).collect();
+        files.sort();
+        let images: Vec<image::RgbImage> = files.iter().map(|f| image::open(f).unwrap().to_rgb8()).collect();
+        assert_eq!(images.len(), frames);
+        let name = folder.file_name().unwrap().to_str().unwrap().to_owned();
+        trihands_dataset::video_write::encode_mp4(&images, 30, &root.join(format!("{name}.mp4"))).unwrap();
+        std::fs::remove_dir_all(&folder).unwrap();
+        cameras.push(name);
+    }
+    let (det, est) = (fixture("tiny_detector.onnx"), fixture("tiny_estimator.onnx"));
+    let out = trihands(&[
+        "detect",
+        s(&take),
+        "--detector",
+        s(&det),
+        "--estimator",
+        s(&est),
+        "--score-threshold",
+        "0",
+        "--no-objectness",
+        "--fps",
+        "30",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap();
+    let mut seen = std::collections::BTreeSet::new();
+    for line in text.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let camera = v["camera"].as_str().unwrap().to_owned();
+        assert!(cameras.contains(&camera), "{camera}");
+        seen.insert((v["frame"].as_u64().unwrap() as usize, camera));
+    }
+    assert_eq!(seen.len(), frames * cameras.len(), "every frame of every video has lines");
+}
