@@ -94,6 +94,15 @@ fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/hands").join(name)
 }
 
+/// `trihands detect` on `take` with the tiny models. Random weights rarely clear a real threshold, hence 0;
+/// the tiny detector's rows are YOLOv8's (no objectness).
+fn detect_tiny(take: &Path, extra: &[&str]) -> Output {
+    let (det, est) = (fixture("tiny_detector.onnx"), fixture("tiny_estimator.onnx"));
+    let args =
+        ["detect", s(take), "--detector", s(&det), "--estimator", s(&est), "--score-threshold", "0", "--no-objectness"];
+    trihands(&[&args[..], extra].concat())
+}
+
 #[test]
 fn detect_then_triangulate_with_the_tiny_onnx_models() {
     let tmp = tempfile::tempdir().unwrap();
@@ -103,21 +112,7 @@ fn detect_then_triangulate_with_the_tiny_onnx_models() {
         let json: serde_json::Value = serde_json::from_slice(&std::fs::read(take.join("take.json")).unwrap()).unwrap();
         json["cameras"].as_array().unwrap().iter().map(|c| c["name"].as_str().unwrap().to_owned()).collect()
     };
-    let (det, est) = (fixture("tiny_detector.onnx"), fixture("tiny_estimator.onnx"));
-    // Random weights rarely clear a real threshold; the tiny detector's rows are YOLOv8's (no objectness).
-    let detect = || {
-        trihands(&[
-            "detect",
-            s(&take),
-            "--detector",
-            s(&det),
-            "--estimator",
-            s(&est),
-            "--score-threshold",
-            "0",
-            "--no-objectness",
-        ])
-    };
+    let detect = || detect_tiny(&take, &[]);
     let out = detect();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap();
@@ -180,20 +175,7 @@ fn detect_reads_mp4_videos() {
         std::fs::remove_dir_all(&folder).unwrap();
         cameras.push(name);
     }
-    let (det, est) = (fixture("tiny_detector.onnx"), fixture("tiny_estimator.onnx"));
-    let out = trihands(&[
-        "detect",
-        s(&take),
-        "--detector",
-        s(&det),
-        "--estimator",
-        s(&est),
-        "--score-threshold",
-        "0",
-        "--no-objectness",
-        "--fps",
-        "30",
-    ]);
+    let out = detect_tiny(&take, &["--fps", "30"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = std::fs::read_to_string(take.join("keypoints.jsonl")).unwrap();
     let mut seen = std::collections::BTreeSet::new();

@@ -1,6 +1,7 @@
 //! The rules every trihands writer applies to its output paths (see `docs/FILES.md`):
 //! * a path that exists and is not a regular file is never replaced by a file write
 //!   ([`unsafe_output_reason`]);
+//! * a file is written atomically, through a temporary sibling and a rename ([`write_atomic`]);
 //! * one process at a time writes an output: [`OutputLock`] is an advisory lock file next to the output,
 //!   held with an OS file lock (`flock`), so it dies with the process that held it.
 
@@ -26,6 +27,42 @@ pub fn unsafe_output_reason(path: &Path) -> std::io::Result<Option<&'static str>
     } else {
         None
     })
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder (created, with the folder, if
+/// needed), synced, then renamed over `path`. A `path` that [`unsafe_output_reason`] refuses is left as it is
+/// (error kind [`std::io::ErrorKind::InvalidInput`], naming the path and the reason); the temporary file is
+/// removed on every error.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let refuse = |path: &Path| -> std::io::Result<()> {
+        match unsafe_output_reason(path)? {
+            Some(reason) => Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("refusing to replace {}: {reason}", path.display()),
+            )),
+            None => Ok(()),
+        }
+    };
+    refuse(path)?;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
+    let result = (|| {
+        let mut f = OpenOptions::new().write(true).create_new(true).open(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        // Checked again: the target may have been replaced by a link while the bytes were written.
+        refuse(path)?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
 }
 
 /// An advisory lock on an output path, held until dropped.
@@ -113,6 +150,30 @@ fn same_file(_file: &File, path: &Path) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn write_atomic_replaces_files_refuses_links_and_folders_and_leaves_no_temporaries() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("sub").join("a.json");
+        write_atomic(&out, b"one").unwrap();
+        write_atomic(&out, b"two").unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"two");
+        let folder = dir.path().join("folder");
+        std::fs::create_dir(&folder).unwrap();
+        let err = write_atomic(&folder, b"x").unwrap_err();
+        assert_eq!(err.kind(), std::io::ErrorKind::InvalidInput);
+        assert!(err.to_string().contains("directory"), "{err}");
+        #[cfg(unix)]
+        {
+            let link = dir.path().join("link.json");
+            std::os::unix::fs::symlink(&out, &link).unwrap();
+            let err = write_atomic(&link, b"x").unwrap_err();
+            assert!(err.to_string().contains("symbolic link"), "{err}");
+            assert_eq!(std::fs::read(&out).unwrap(), b"two", "the link's target is untouched");
+        }
+        let names: Vec<_> = std::fs::read_dir(out.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("a.json")], "no temporary file is left");
+    }
 
     #[test]
     fn a_second_writer_is_refused_until_the_first_is_done() {

@@ -529,24 +529,10 @@ fn check_replaceable(weights: &Path, header: &Path) -> Result<()> {
     }
 }
 
-/// Temporary file in the same folder, then a rename over `path`; the temporary file is removed on error.
+/// [`trihands_geometry::output::write_atomic`], its error naming `path`.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let io = |p: &Path, e| HandsError::Io { path: p.to_owned(), source: e };
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
-    let name = path.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = dir.join(format!(".{name}.tmp-{}-{n}", std::process::id()));
-    let result = (|| {
-        let mut f = fs::OpenOptions::new().write(true).create_new(true).open(&tmp).map_err(|e| io(&tmp, e))?;
-        f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| io(&tmp, e))?;
-        fs::rename(&tmp, path).map_err(|e| io(path, e))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
+    trihands_geometry::output::write_atomic(path, bytes)
+        .map_err(|e| HandsError::Io { path: path.to_owned(), source: e })
 }
 
 /// Box-size-relative error of a translation against the target box: the mean over the four corners of the
