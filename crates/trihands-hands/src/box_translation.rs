@@ -26,7 +26,7 @@
 //!   wrote — any other file, a symlink or a folder at either path is refused ([`HandsError::OutputRefused`]).
 
 use std::fs;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 
 use burn::module::{Module, ModuleMapper, Param};
